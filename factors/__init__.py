@@ -1,0 +1,1 @@
+"""GTSAM factors whose predictions come from graphslam.acoustics (layer 2)."""

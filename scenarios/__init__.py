@@ -1,0 +1,1 @@
+"""Simulated worlds, trajectories and sensor models (layer 3)."""
