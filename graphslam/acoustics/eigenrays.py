@@ -47,6 +47,7 @@ import numpy as np
 
 from graphslam.acoustics.raytrace import (
     atanh_ratio,
+    segment_range,
     segment_range_time,
     turn_range_time,
     vertical_sine,
@@ -225,35 +226,37 @@ class _Medium:
         )
 
 
-def _cumulative(x, src):
-    """Down[k] = sum of x[:, src:k]; Up[k] = sum of x[:, k:src] (NaN past a turn)."""
-    n_p, n_layers = x.shape
-    down = np.full((n_p, n_layers + 1), np.nan)
-    up = np.full((n_p, n_layers + 1), np.nan)
-    down[:, src] = 0.0
-    down[:, src + 1 :] = np.cumsum(x[:, src:], axis=1)
-    up[:, src] = 0.0
-    if src > 0:
-        up[:, :src] = np.cumsum(x[:, :src][:, ::-1], axis=1)[:, ::-1]
-    return down, up
-
-
 @dataclass(frozen=True, eq=False)
 class _Table:
-    """Per-ray-parameter quantities shared by all targets (arrays of leading size P)."""
+    """Per-ray-parameter quantities shared by all targets (arrays of leading size P).
+
+    ``prefix[q][:, k]`` is the sum over layers above node k of quantity q
+    (0 range, 1 time, 2 d(range)/dp) for a ray crossing them; layers that
+    hold a turning point count 0, so a sum is meaningful only over layers
+    the ray really crosses (callers check that). Times are None when not
+    asked for.
+    """
 
     p: np.ndarray
     s: np.ndarray  # (P, n) vertical sine at nodes
-    down: tuple  # (range, time, drdp) cumulative down from the source, (P, n)
-    up: tuple
+    prefix: tuple
     a: tuple  # (range, time, drdp) source -> upper vertex, NaN if none, (P,)
     b: tuple  # source -> lower vertex
     k_up: np.ndarray  # node above the upper turning layer (turn in layer [k_up, k_up+1]); -1 none
     m_lo: np.ndarray  # node below the lower turning layer (turn in [m_lo-1, m_lo]); -1 none
+    src: int
+
+    def from_source(self, q: int, rows, col):
+        """Sum of quantity q between the source node and node ``col`` (either side)."""
+        pre = self.prefix[q]
+        at_source = (
+            pre[:, self.src : self.src + 1] if isinstance(rows, slice) else pre[rows, self.src]
+        )
+        return np.abs(pre[rows, col] - at_source)
 
 
 @np.errstate(divide="ignore", invalid="ignore")
-def _table(med: _Medium, p: np.ndarray, s_src: np.ndarray) -> _Table:
+def _table(med: _Medium, p: np.ndarray, s_src: np.ndarray, with_time: bool = True) -> _Table:
     c, h, src = med.c, med.h, med.src
     n = c.size
     pc = p[:, None] * c[None, :]
@@ -263,38 +266,44 @@ def _table(med: _Medium, p: np.ndarray, s_src: np.ndarray) -> _Table:
     # the exact |sin θ| > 0 says the ray is not turning there.
     pc[:, src] = np.where(s_src > 0.0, np.minimum(pc[:, src], np.nextafter(1.0, 0.0)), pc[:, src])
     blocked = np.maximum(pc[:, :-1], pc[:, 1:]) >= 1.0  # layer holds a turning point
-    dr, dt, dp = segment_range_time(p[:, None], c[None, :-1], c[None, 1:], s[:, :-1], s[:, 1:], h)
-    layers = [np.where(blocked, np.nan, q) for q in (dr, dt, dp)]
-    down = []
-    up = []
-    for q in layers:
-        d, u = _cumulative(q, src)
-        down.append(d)
-        up.append(u)
+    args = (p[:, None], c[None, :-1], c[None, 1:], s[:, :-1], s[:, 1:], h)
+    if with_time:
+        dr, dt, dp = segment_range_time(*args)
+    else:
+        dr, dp = segment_range(*args)
+        dt = None
+    prefix = []
+    for q in (dr, dt, dp):
+        if q is None:
+            prefix.append(None)
+            continue
+        pre = np.zeros((p.size, n))
+        np.cumsum(np.where(blocked, 0.0, q), axis=1, out=pre[:, 1:])
+        prefix.append(pre)
     rows = np.arange(p.size)
+
+    def vertex(ok, start, other, layer):
+        """Range, time, drdp from the source to the turning point in ``layer``."""
+        tr, tt, tp = turn_range_time(p, c[start], s[rows, start], c[other], h[layer])
+        out = []
+        for pre, q in zip(prefix, (tr, tt, tp), strict=True):
+            if pre is None:
+                out.append(None)
+                continue
+            out.append(np.where(ok, np.abs(pre[rows, start] - pre[rows, src]) + q, np.nan))
+        return tuple(out)
+
     # Upper vertex: nearest node above the source with p c >= 1.
     turn_up = pc[:, :src] >= 1.0
     k_up = np.where(turn_up.any(axis=1), src - 1 - np.argmax(turn_up[:, ::-1], axis=1), -1)
     k = np.maximum(k_up, 0)
-    start = np.minimum(k + 1, n - 1)
-    ar, at, ap = turn_range_time(p, c[start], s[rows, start], c[k], h[np.minimum(k, n - 2)])
-    ok = k_up >= 0
-    a = tuple(
-        np.where(ok, u[rows, start] + q, np.nan) for u, q in zip(up, (ar, at, ap), strict=True)
-    )
+    a = vertex(k_up >= 0, np.minimum(k + 1, n - 1), k, np.minimum(k, n - 2))
     # Lower vertex: nearest node below the source with p c >= 1.
     turn_lo = pc[:, src + 1 :] >= 1.0
     m_lo = np.where(turn_lo.any(axis=1), src + 1 + np.argmax(turn_lo, axis=1), -1)
     m = np.maximum(m_lo, 1)
-    start = m - 1
-    br, bt, bp = turn_range_time(
-        p, c[start], s[rows, start], c[np.minimum(m, n - 1)], h[np.minimum(start, n - 2)]
-    )
-    ok = m_lo >= 0
-    b = tuple(
-        np.where(ok, d[rows, start] + q, np.nan) for d, q in zip(down, (br, bt, bp), strict=True)
-    )
-    return _Table(p=p, s=s, down=tuple(down), up=tuple(up), a=a, b=b, k_up=k_up, m_lo=m_lo)
+    b = vertex(m_lo >= 0, m - 1, np.minimum(m, n - 1), np.minimum(m - 1, n - 2))
+    return _Table(p=p, s=s, prefix=tuple(prefix), a=a, b=b, k_up=k_up, m_lo=m_lo, src=src)
 
 
 @dataclass(frozen=True, eq=False)
@@ -367,34 +376,41 @@ class _Targets:
 
 @np.errstate(divide="ignore", invalid="ignore")
 def _delta_outer(med: _Medium, tab: _Table, tg: _Targets):
-    """Δ(p) for every (p, target): range, time, drdp, each (P, N); NaN where the leg turns."""
+    """Δ(p) for every (p, target): (range, drdp), each (P, N); NaN where the leg turns."""
     p = tab.p[:, None]
-    s_t = vertical_sine(p, tg.c[None, :])
     j = tg.j
-    out = []
-    # Below: source -> node j (cumulative) + node j -> target.
-    s_j = tab.s[:, j]
-    seg_b = segment_range_time(
-        p, tg.c_lo[None, :], tg.c[None, :], s_j, s_t, (tg.z - med.z[j])[None, :]
-    )
-    # Above: target -> node j+1 + node j+1 -> source.
-    s_j1 = tab.s[:, np.minimum(j + 1, med.z.size - 1)]
-    seg_a = segment_range_time(
+    # Partial segment between each target and its layer node on the source side.
+    node = np.where(tg.below, j, np.minimum(j + 1, med.z.size - 1))
+    c_node = np.where(tg.below, tg.c_lo, tg.c_hi)
+    seg_r, seg_p = segment_range(
         p,
+        c_node[None, :],
         tg.c[None, :],
-        tg.c_hi[None, :],
-        s_t,
-        s_j1,
-        (med.z[np.minimum(j + 1, med.z.size - 1)] - tg.z)[None, :],
+        tab.s[:, node],
+        vertical_sine(p, tg.c[None, :]),
+        np.abs(tg.z - med.z[node])[None, :],
     )
+    cum_col = np.where(tg.below, np.maximum(j, med.src), np.minimum(j + 1, med.src))
+    sign = np.where(tg.same, 0.0, np.where(tg.below, 1.0, -1.0))[None, :]
     valid = tg.leg_ok(p, tab.s[:, med.src][:, None], (None, slice(None)))
-    for q in range(3):
-        below = tab.down[q][:, np.maximum(j, med.src)] + seg_b[q]
-        above = -(tab.up[q][:, np.minimum(j + 1, med.src)] + seg_a[q])
-        v = np.where(tg.below[None, :], below, above)
-        v = np.where(tg.same[None, :], 0.0, v)
-        out.append(np.where(valid, v, np.nan))
+    out = []
+    for q, seg in ((0, seg_r), (2, seg_p)):
+        cum = tab.from_source(q, slice(None), cum_col)
+        out.append(np.where(valid, sign * (cum + seg), np.nan))
     return out
+
+
+def _coefficient_arrays(up, n):
+    """Vectorized :func:`_family_coefficients` over arrays of branches."""
+    n = np.asarray(n, dtype=float)
+    up = np.asarray(up, dtype=bool)
+    odd = (n % 2) == 1
+    zero = n == 0
+    alpha = np.where(zero, 0.0, np.where(up, np.where(odd, n + 1, n), np.where(odd, n - 1, n)))
+    beta = np.where(zero, 0.0, np.where(up, np.where(odd, n - 1, n), np.where(odd, n + 1, n)))
+    gamma = np.where(zero, np.where(up, -1.0, 1.0), np.where(up == odd, 1.0, -1.0))
+    last_down = np.where(zero, ~up, up == odd)
+    return alpha, beta, gamma, last_down
 
 
 def _family_coefficients(up: bool, n: int):
@@ -418,19 +434,27 @@ def _families(max_turns: int):
 
 
 @np.errstate(divide="ignore", invalid="ignore")
-def _eval_paired(med: _Medium, tg: _Targets, idx, theta, up, n_turns, *, gradients=False):
+def _eval_paired(
+    med: _Medium,
+    tg: _Targets,
+    idx,
+    theta,
+    up,
+    n_turns,
+    *,
+    gradients=False,
+    with_time=True,
+    tab=None,
+):
     """Range, time, dR/dp (and gradients) of given branches at launch angles |θ|.
 
     idx: target index per ray; theta: |launch elevation| (K,); up, n_turns: branch.
     """
     p = np.cos(theta) / med.c[med.src]
-    tab = _table(med, p, np.sin(theta))
+    if tab is None:
+        tab = _table(med, p, np.sin(theta), with_time=with_time)
     k_rows = np.arange(p.size)
-    coef = np.array(
-        [_family_coefficients(bool(u), int(n)) for u, n in zip(up, n_turns, strict=True)],
-        dtype=float,
-    ).reshape(-1, 4)
-    alpha, beta, gamma, last_down = coef[:, 0], coef[:, 1], coef[:, 2], coef[:, 3] > 0
+    alpha, beta, gamma, last_down = _coefficient_arrays(up, n_turns)
     j = tg.j[idx]
     below = tg.below[idx]
     same = tg.same[idx]
@@ -440,15 +464,20 @@ def _eval_paired(med: _Medium, tg: _Targets, idx, theta, up, n_turns, *, gradien
     z_node = np.where(below, med.z[j], med.z[np.minimum(j + 1, med.z.size - 1)])
     c_node = np.where(below, tg.c_lo[idx], tg.c_hi[idx])
     s_node = tab.s[k_rows, np.where(below, j, np.minimum(j + 1, med.z.size - 1))]
-    part = segment_range_time(p, c_node, c_t, s_node, s_t, np.abs(tg.z[idx] - z_node))
+    seg = (p, c_node, c_t, s_node, s_t, np.abs(tg.z[idx] - z_node))
+    if with_time:
+        part = segment_range_time(*seg)
+    else:
+        part_r, part_p = segment_range(*seg)
+        part = (part_r, None, part_p)
     sign_part = np.where(same, 0.0, np.where(below, 1.0, -1.0))
+    cum_col = np.where(below, np.maximum(j, med.src), np.minimum(j + 1, med.src))
     delta = []
     for q in range(3):
-        cum = np.where(
-            below,
-            tab.down[q][k_rows, np.maximum(j, med.src)],
-            tab.up[q][k_rows, np.minimum(j + 1, med.src)],
-        )
+        if part[q] is None:
+            delta.append(None)
+            continue
+        cum = tab.from_source(q, k_rows, cum_col)
         delta.append(np.where(same, 0.0, sign_part * (cum + part[q])))
     valid = tg.leg_ok(p, np.sin(theta), idx)
     valid &= (alpha == 0) | np.isfinite(tab.a[0])
@@ -456,6 +485,8 @@ def _eval_paired(med: _Medium, tg: _Targets, idx, theta, up, n_turns, *, gradien
     valid &= (n_turns > 0) | (up & ~below & ~same) | (~up & below)
 
     def combine(q):
+        if delta[q] is None:
+            return None
         a = np.where(alpha > 0, tab.a[q], 0.0)
         b = np.where(beta > 0, tab.b[q], 0.0)
         return np.where(valid, alpha * a + beta * b + gamma * delta[q], np.nan)
@@ -662,20 +693,29 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
     theta_b = np.arccos(np.clip(c_s * tg.p_max, -1.0, 1.0)) * (1.0 + 1e-15)
     has_b = (tg.p_max < 1.0 / c_s) & (theta_b < _THETA_MAX)
     b_interval = np.searchsorted(_breakpoints(med), theta_b, side="right") - 1
+    q_b = np.clip(np.searchsorted(theta, theta_b) - 1, 0, theta.size - 2)
+    b_cols = np.flatnonzero(has_b)
+    tab_b = _table(med, np.cos(theta_b[b_cols]) / c_s, np.sin(theta_b[b_cols]), with_time=False)
+    th = theta[:, None]
+    same_interval = (interval[:-1] == interval[1:])[:, None]
 
     found_t, found_theta, found_up, found_n = [], [], [], []
     has_a = np.isfinite(tab.a[0]).any()
     has_bv = np.isfinite(tab.b[0]).any()
+    # Along one ray each later crossing of the target depth lies farther out,
+    # so R grows with n on each launch direction: once a branch lies wholly
+    # beyond every target (or exists nowhere) the higher ones are skipped.
+    exhausted = {True: False, False: False}
     for up, n in _families(max_turns):
         alpha, beta, gamma, _ = _family_coefficients(up, n)
-        if (alpha > 0 and not has_a) or (beta > 0 and not has_bv):
+        if exhausted[up] or (alpha > 0 and not has_a) or (beta > 0 and not has_bv):
             continue
         if n == 0:
             mask = (~tg.below & ~tg.same) if up else tg.below
             if not mask.any():
                 continue
         v = gamma * delta[0]
-        dv = gamma * delta[2]
+        dv = gamma * delta[1]
         if alpha:
             v = v + alpha * tab.a[0][:, None]
             dv = dv + alpha * tab.a[2][:, None]
@@ -686,49 +726,80 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
         if n == 0:
             v = np.where(mask[None, :], v, np.nan)
         dv = dv * dp_dtheta
-        # Merge the per-target boundary sample into each column's sequence.
-        cols = np.flatnonzero(has_b)
-        if cols.size:
-            res = _eval_paired(
-                med, tg, cols, theta_b[cols], np.full(cols.size, up), np.full(cols.size, n)
-            )
-            vb = np.full(tg.z.size, np.nan)
-            vb[cols] = res["range"] - tg.r[cols]
-        else:
-            vb = np.full(tg.z.size, np.nan)
-        th_all = np.concatenate(
-            [np.broadcast_to(theta[:, None], v.shape), np.where(has_b, theta_b, np.inf)[None, :]]
-        )
-        iv_all = np.concatenate(
-            [np.broadcast_to(interval[:, None], v.shape), np.where(has_b, b_interval, -1)[None, :]]
-        )
-        v_all = np.concatenate([v, vb[None, :]])
-        dv_all = np.concatenate([dv, np.full((1, tg.z.size), np.nan)])
-        order = np.argsort(th_all, axis=0, kind="stable")
-        th_s = np.take_along_axis(th_all, order, axis=0)
-        iv_s = np.take_along_axis(iv_all, order, axis=0)
-        v_s = np.take_along_axis(v_all, order, axis=0)
-        dv_s = np.take_along_axis(dv_all, order, axis=0)
-        same_iv = iv_s[:-1] == iv_s[1:]
-        ok = np.isfinite(v_s[:-1]) & np.isfinite(v_s[1:]) & same_iv
-        change = ok & ((np.sign(v_s[:-1]) != np.sign(v_s[1:])) | (v_s[:-1] == 0.0))
-        rows, cols = np.nonzero(change)
-        lo = th_s[rows, cols]
-        hi = th_s[rows + 1, cols]
-        # Cells without a sign change where the slope changes sign may hide two roots.
-        hidden = ok & ~change & (np.sign(dv_s[:-1]) * np.sign(dv_s[1:]) < 0)
+        v0, v1, d0, d1 = v[:-1], v[1:], dv[:-1], dv[1:]
+        ok = np.isfinite(v0) & np.isfinite(v1) & same_interval
+        change = ok & (v0 * v1 <= 0.0)
+        # Cells without a sign change where the slope changes sign may hide two
+        # roots; only where the tangents at both ends meet beyond zero can the
+        # extremum reach it (the curve lies inside its tangents on a cell
+        # holding one extremum and no inflection).
+        hidden = ok & ~change & (d0 * d1 < 0.0)
         hr, hc = np.nonzero(hidden)
         if hr.size:
-            ext = _extremum(med, tg, hc, th_s[hr, hc], th_s[hr + 1, hc], up, n)
-            ve = _eval_paired(med, tg, hc, ext, np.full(hc.size, up), np.full(hc.size, n))
-            ve = ve["range"] - tg.r[hc]
-            split = np.isfinite(ve) & (np.sign(ve) != np.sign(v_s[hr, hc]))
-            lo = np.concatenate([lo, th_s[hr, hc][split], ext[split]])
-            hi = np.concatenate([hi, ext[split], th_s[hr + 1, hc][split]])
-            cols = np.concatenate([cols, hc[split], hc[split]])
+            a0, a1, w0, w1, e0, e1 = (
+                th[hr, 0],
+                th[hr + 1, 0],
+                v0[hr, hc],
+                v1[hr, hc],
+                d0[hr, hc],
+                d1[hr, hc],
+            )
+            bound = w0 + e0 * ((w1 - w0 + e0 * a0 - e1 * a1) / (e0 - e1) - a0)
+            keep = np.sign(bound) != np.sign(w0)
+            hidden[hr[~keep], hc[~keep]] = False
+        if n > 0 and not hidden.any() and not (np.isfinite(v) & (v <= 0.0)).any():
+            exhausted[up] = True
+        # The cell holding a target's own turning-point angle is split there.
+        if b_cols.size:
+            change[q_b[b_cols], b_cols] = False
+            hidden[q_b[b_cols], b_cols] = False
+        rows, cols = np.nonzero(change)
+        parts = [(cols, theta[rows], theta[rows + 1], v[rows, cols], v[rows + 1, cols])]
+        if b_cols.size:
+            res = _eval_paired(
+                med,
+                tg,
+                b_cols,
+                theta_b[b_cols],
+                np.full(b_cols.size, up),
+                np.full(b_cols.size, n),
+                with_time=False,
+                tab=tab_b,
+            )
+            vb = res["range"] - tg.r[b_cols]
+            q = q_b[b_cols]
+            for xa, fa, xb, fb, same in (
+                (theta[q], v[q, b_cols], theta_b[b_cols], vb, interval[q] == b_interval[b_cols]),
+                (
+                    theta_b[b_cols],
+                    vb,
+                    theta[q + 1],
+                    v[q + 1, b_cols],
+                    interval[q + 1] == b_interval[b_cols],
+                ),
+            ):
+                sel = (
+                    same
+                    & np.isfinite(fa)
+                    & np.isfinite(fb)
+                    & ((np.sign(fa) != np.sign(fb)) | (fa == 0.0))
+                )
+                parts.append((b_cols[sel], xa[sel], xb[sel], fa[sel], fb[sel]))
+        hr, hc = np.nonzero(hidden)
+        if hr.size:
+            ext = _extremum(med, tg, hc, theta[hr], theta[hr + 1], up, n)
+            res = _eval_paired(
+                med, tg, hc, ext, np.full(hc.size, up), np.full(hc.size, n), with_time=False
+            )
+            ve = res["range"] - tg.r[hc]
+            sp = np.isfinite(ve) & (np.sign(ve) != np.sign(v[hr, hc]))
+            hr, hc, ext, ve = hr[sp], hc[sp], ext[sp], ve[sp]
+            parts.append((hc, theta[hr], ext, v[hr, hc], ve))
+            parts.append((hc, ext, theta[hr + 1], ve, v[hr + 1, hc]))
+        cols, lo, hi, f_lo, f_hi = (np.concatenate(q) for q in zip(*parts, strict=True))
         if cols.size == 0:
             continue
-        roots = _refine(med, tg, cols, lo, hi, up, n)
+        roots = _refine(med, tg, cols, lo, hi, f_lo, f_hi, up, n)
         good = np.isfinite(roots)
         found_t.append(cols[good])
         found_theta.append(roots[good])
@@ -745,40 +816,48 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
     )
 
 
-def _refine(med, tg, idx, lo, hi, up, n, *, max_iter=80):
-    """Safeguarded Newton on R(|θ|) - r inside each bracket [lo, hi]."""
+def _refine(med, tg, idx, lo, hi, f_lo, f_hi, up, n, *, max_iter=60):
+    """Safeguarded Newton on R(|θ|) - r in brackets [lo, hi] with known end values.
+
+    Starts from the secant through the bracket ends, takes Newton steps
+    while they stay inside the (shrinking) bracket and bisects otherwise.
+    Returns the roots, NaN where none converged.
+    """
     upv = np.full(idx.size, up)
     nv = np.full(idx.size, n)
-    f_lo = _eval_paired(med, tg, idx, lo, upv, nv)["range"] - tg.r[idx]
-    x = 0.5 * (lo + hi)
-    lo, hi = lo.copy(), hi.copy()
+    lo, hi, f_lo = lo.copy(), hi.copy(), f_lo.copy()
+    x = lo - f_lo * (hi - lo) / (f_hi - f_lo)
+    x = np.where((x > lo) & (x < hi), x, 0.5 * (lo + hi))
+    x = np.where(f_lo == 0.0, lo, x)
+    f_last = np.full(idx.size, np.inf)
     done = np.zeros(idx.size, dtype=bool)
+    r = tg.r[idx]
     c_s = med.c[med.src]
     for _ in range(max_iter):
         act = np.flatnonzero(~done)
         if act.size == 0:
             break
-        res = _eval_paired(med, tg, idx[act], x[act], upv[act], nv[act])
-        f = res["range"] - tg.r[idx[act]]
-        dfdx = res["drdp"] * (-np.sin(x[act]) / c_s)
-        conv = np.abs(f) <= 1e-13 * np.maximum(1.0, tg.r[idx[act]])
+        xa = x[act]
+        res = _eval_paired(med, tg, idx[act], xa, upv[act], nv[act], with_time=False)
+        f = res["range"] - r[act]
+        dfdx = res["drdp"] * (-np.sin(xa) / c_s)
         same_side = np.sign(f) == np.sign(f_lo[act])
-        new_lo = np.where(same_side, x[act], lo[act])
-        new_hi = np.where(same_side, hi[act], x[act])
+        lo_a = np.where(same_side, xa, lo[act])
+        hi_a = np.where(same_side, hi[act], xa)
         f_lo[act] = np.where(same_side, f, f_lo[act])
-        lo[act], hi[act] = new_lo, new_hi
-        newton = x[act] - f / dfdx
-        inside = np.isfinite(newton) & (newton > new_lo) & (newton < new_hi)
-        # Newton is kept only while it shrinks the bracket fast enough.
-        x_new = np.where(inside, newton, 0.5 * (new_lo + new_hi))
-        narrow = (new_hi - new_lo) <= 4e-16 * np.maximum(new_hi, 1e-300)
-        bad = ~np.isfinite(f)
-        x_new = np.where(bad, 0.5 * (new_lo + new_hi), x_new)
-        done[act] = conv | narrow
-        x[act] = np.where(conv, x[act], x_new)
-    res = _eval_paired(med, tg, idx, x, upv, nv)
-    f = res["range"] - tg.r[idx]
-    ok = np.isfinite(f) & (np.abs(f) <= 1e-6 * np.maximum(1.0, tg.r[idx]))
+        lo[act], hi[act] = lo_a, hi_a
+        newton = xa - f / dfdx
+        inside = np.isfinite(newton) & (newton > lo_a) & (newton < hi_a)
+        x_new = np.where(inside & np.isfinite(f), newton, 0.5 * (lo_a + hi_a))
+        conv = np.abs(f) <= 1e-13 * np.maximum(1.0, r[act])
+        # A Newton step this small leaves an error of its square: take it
+        # without another evaluation (the caller's final evaluation checks).
+        tiny_step = inside & (np.abs(newton - xa) <= 1e-9 * np.maximum(xa, 1e-3))
+        narrow = (hi_a - lo_a) <= 4e-16 * np.maximum(hi_a, 1e-300)
+        done[act] = conv | narrow | tiny_step
+        x[act] = np.where(conv, xa, x_new)
+        f_last[act] = np.where(tiny_step & ~conv, 0.0, f)
+    ok = np.isfinite(f_last) & (np.abs(f_last) <= 1e-6 * np.maximum(1.0, r))
     return np.where(ok, x, np.nan)
 
 
@@ -841,6 +920,11 @@ def eigenrays_many(
         med, tg, max_turns=max_turns, points_per_interval=points_per_interval
     )
     res = _eval_paired(med, tg, t_idx, theta, up, n, gradients=derivatives)
+    # Every returned ray must hit its target: never a wrong one.
+    hit = np.abs(res["range"] - tg.r[t_idx]) <= 1e-9 * np.maximum(1.0, tg.r[t_idx])
+    if not hit.all():
+        t_idx, theta, up, n = t_idx[hit], theta[hit], up[hit], n[hit]
+        res = _eval_paired(med, tg, t_idx, theta, up, n, gradients=derivatives)
     launch = np.where(up, theta, -theta)
     p = res["p"]
     pc_t = p * res["c_t"]

@@ -82,15 +82,27 @@ def segment_range_time(p, c_a, c_b, s_a, s_b, dz):
         with respect to p at fixed end depths (m²/s). ``drange_dp`` diverges
         as either end approaches a turning point (s -> 0).
     """
+    range_m, drange_dp = segment_range(p, c_a, c_b, s_a, s_b, dz)
+    return range_m, segment_time(p, c_a, c_b, s_a, s_b, dz), drange_dp
+
+
+def segment_range(p, c_a, c_b, s_a, s_b, dz):
+    """Range and d(range)/dp of :func:`segment_range_time` alone (no time: cheaper)."""
     s_sum = s_a + s_b
     c_sum = c_a + c_b
     range_m = p * c_sum * dz / s_sum
-    # Time: Δt = K atanh(gK)/(gK), K chosen so that no division by g occurs.
+    drange_dp = dz * c_sum / (s_sum * s_a * s_b)
+    return range_m, drange_dp
+
+
+def segment_time(p, c_a, c_b, s_a, s_b, dz):
+    """One-way time of :func:`segment_range_time` alone."""
+    s_sum = s_a + s_b
+    c_sum = c_a + c_b
+    # Δt = K atanh(gK)/(gK), K chosen so that no division by g occurs.
     k = dz * c_sum * (1.0 + s_a * s_b) / (s_sum * (c_a * c_a + c_b * c_b - (p * c_a * c_b) ** 2))
     g_k = (c_b - c_a) * k / np.where(dz > 0, dz, 1.0)
-    time_s = k * atanh_ratio(np.abs(g_k))
-    drange_dp = dz * c_sum / (s_sum * s_a * s_b)
-    return range_m, time_s, drange_dp
+    return k * atanh_ratio(np.abs(g_k))
 
 
 def turn_range_time(p, c_a, s_a, c_o, h):
