@@ -418,15 +418,16 @@ def ray_path(
         raise ValueError("ray_path: give exactly one of max_range_m and max_time_s")
     medium = _Medium.build(ssp, source_depth_m)
     if max_time_s is None:
-        end = _walk(medium, elevation_rad, max_range_m, "range")
-        t_end = float(end[2])
+        t_end = float(_walk(medium, elevation_rad, max_range_m, "range")[2])
+        hi = 1.0
     else:
         t_end = float(max_time_s)
-    left = not np.isfinite(t_end)
+        hi = t_end
+    left = not (np.isfinite(t_end) and np.isfinite(_walk(medium, elevation_rad, t_end, "time")[0]))
     if left:
         # Find when it leaves: bisect on time with the walker (cheap, plots only).
-        lo, hi = 0.0, 1.0
-        while np.isfinite(_walk(medium, elevation_rad, hi, "time")[0]):
+        lo = 0.0
+        while max_time_s is None and np.isfinite(_walk(medium, elevation_rad, hi, "time")[0]):
             lo, hi = hi, 2.0 * hi
             if hi > 1e5:
                 break
