@@ -116,7 +116,9 @@ def test_inputs_broadcast_and_keep_shape():
     times = np.array([0.1, 0.2, 0.4])[None, :]
     r, z = invert(ISO, source_depth_m=60.0, two_way_time_s=2 * times, elevation_rad=theta)
     assert r.shape == z.shape == (31, 3)
-    assert_allclose(np.hypot(r, z - 60.0)[np.isfinite(r)], (1500 * times + 0 * theta)[np.isfinite(r)])
+    ok = np.isfinite(r)
+    assert ok.sum() > 80
+    assert_allclose(np.hypot(r, z - 60.0)[ok], (1500 * times + 0 * theta)[ok], rtol=1e-12)
 
 
 def test_ray_path_lies_on_its_circle():
