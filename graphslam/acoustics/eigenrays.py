@@ -690,7 +690,8 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
     delta = _delta_outer(med, tab, tg)
     dp_dtheta = (-np.sin(theta) / c_s)[:, None]
     # The extra sample per target where its depth becomes a turning point.
-    theta_b = np.arccos(np.clip(c_s * tg.p_max, -1.0, 1.0)) * (1.0 + 1e-15)
+    # (just inside: rounding in p = cos θ / c_s must not put it outside)
+    theta_b = np.arccos(np.clip(c_s * tg.p_max, -1.0, 1.0)) * (1.0 + 1e-12)
     has_b = (tg.p_max < 1.0 / c_s) & (theta_b < _THETA_MAX)
     b_interval = np.searchsorted(_breakpoints(med), theta_b, side="right") - 1
     q_b = np.clip(np.searchsorted(theta, theta_b) - 1, 0, theta.size - 2)
