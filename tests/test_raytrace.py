@@ -172,3 +172,25 @@ def test_segment_kernel_matches_quadrature(g):
     dp_q = quad(lambda z: (c_a + g * z) / s(z) ** 3, 0, dz, epsabs=0, epsrel=2e-14)[0]
     r, t, dp = segment_range_time(p, c_a, c_b, vertical_sine(p, c_a), vertical_sine(p, c_b), dz)
     assert_allclose([r, t, dp], [r_q, t_q, dp_q], rtol=1e-12)
+
+
+def test_surface_reflection_mirrors_the_ray():
+    """Isovelocity: the reflected ray is the straight line to the mirror image of the point."""
+    theta = np.radians(20.0)
+    zs, t = 50.0, 0.2
+    pt = trace_to_time(ISO, source_depth_m=zs, elevation_rad=theta, time_s=t,
+                       reflect_surface=True)
+    path = 1500.0 * t
+    assert_allclose(pt.range_m, path * np.cos(theta), rtol=1e-12)
+    # Unfolded depth zs - path sin θ is negative: its mirror is the real depth.
+    assert_allclose(pt.depth_m, abs(zs - path * np.sin(theta)), rtol=1e-12)
+    assert pt.elevation_rad < 0
+    lost = trace_to_time(ISO, source_depth_m=zs, elevation_rad=theta, time_s=t)
+    assert np.isnan(lost.range_m)
+
+
+def test_surface_reflection_needs_a_surface():
+    ssp = SoundSpeedProfile(depth_m=[5.0, 100.0], speed_mps=[1500.0, 1500.0])
+    with pytest.raises(ValueError, match="starting at the surface"):
+        trace_to_time(ssp, source_depth_m=50.0, elevation_rad=0.1, time_s=0.1,
+                      reflect_surface=True)

@@ -49,6 +49,7 @@ from graphslam.acoustics.raytrace import (
     atanh_ratio,
     segment_range,
     segment_range_time,
+    segment_time,
     turn_range_time,
     vertical_sine,
 )
@@ -245,6 +246,7 @@ class _Table:
     k_up: np.ndarray  # node above the upper turning layer (turn in layer [k_up, k_up+1]); -1 none
     m_lo: np.ndarray  # node below the lower turning layer (turn in [m_lo-1, m_lo]); -1 none
     src: int
+    layer_time: np.ndarray | None = None  # (P, n - 1) one-way time across each layer
 
     def from_source(self, q: int, rows, col):
         """Sum of quantity q between the source node and node ``col`` (either side)."""
@@ -303,7 +305,9 @@ def _table(med: _Medium, p: np.ndarray, s_src: np.ndarray, with_time: bool = Tru
     m_lo = np.where(turn_lo.any(axis=1), src + 1 + np.argmax(turn_lo, axis=1), -1)
     m = np.maximum(m_lo, 1)
     b = vertex(m_lo >= 0, m - 1, np.minimum(m, n - 1), np.minimum(m - 1, n - 2))
-    return _Table(p=p, s=s, prefix=tuple(prefix), a=a, b=b, k_up=k_up, m_lo=m_lo, src=src)
+    return _Table(
+        p=p, s=s, prefix=tuple(prefix), a=a, b=b, k_up=k_up, m_lo=m_lo, src=src, layer_time=dt
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -565,7 +569,9 @@ def _gradients(
     s_a, s_b = s[:, :-1], s[:, 1:]
     c_a, c_b = c[None, :-1], c[None, 1:]
     dr_ca, dr_cb = _segment_range_partials(pp, c_a, c_b, s_a, s_b, h[None, :])
-    ta_lo, ta_hi = _segment_tau_partials(pp, c_a, c_b, s_a, s_b, h[None, :], 0.0, 1.0)
+    ta_lo, ta_hi = _segment_tau_partials(
+        pp, c_a, c_b, s_a, s_b, h[None, :], 0.0, 1.0, dt=tab.layer_time
+    )
     mult = np.where(np.isfinite(dr_ca) & np.isfinite(dr_cb), mult, 0.0) * 1.0
     g_r = np.zeros((K, n_aug))
     g_tau = np.zeros((K, n_aug))
@@ -582,9 +588,10 @@ def _gradients(
         st, ot = np.clip(start, 0, n_aug - 1), np.clip(other, 0, n_aug - 1)
         hh = np.abs(med.z[st] - med.z[ot])
         r_ca, r_co, t_ca, t_co = _turn_partials(p, c[st], s[k_rows, st], c[ot], hh)
+        # One (row, node) pair per ray: plain fancy-index adds are exact here.
         for arr, v_start, v_other in ((g_r, r_ca, r_co), (g_tau, t_ca, t_co)):
-            np.add.at(arr, (k_rows[ok], st[ok]), (weight * v_start)[ok])
-            np.add.at(arr, (k_rows[ok], ot[ok]), (weight * v_other)[ok])
+            arr[k_rows[ok], st[ok]] += (weight * v_start)[ok]
+            arr[k_rows[ok], ot[ok]] += (weight * v_other)[ok]
 
     add_turn(np.where(tab.k_up >= 0, alpha, 0.0), tab.k_up + 1, tab.k_up)
     add_turn(np.where(tab.m_lo >= 0, beta, 0.0), tab.m_lo - 1, tab.m_lo)
@@ -605,8 +612,8 @@ def _gradients(
     pr_lo = pr_a * (1.0 - w_sh) + pr_b * (1.0 - w_dp)
     pr_hi = pr_a * w_sh + pr_b * w_dp
     for arr, lo, hi in ((g_r, pr_lo, pr_hi), (g_tau, pt_lo, pt_hi)):
-        np.add.at(arr, (k_rows, jj), np.nan_to_num(wgt * lo))
-        np.add.at(arr, (k_rows, jj + 1), np.nan_to_num(wgt * hi))
+        arr[k_rows, jj] += np.nan_to_num(wgt * lo)
+        arr[k_rows, jj + 1] += np.nan_to_num(wgt * hi)
     return {"grad_range_aug": g_r, "grad_tau_aug": g_tau}
 
 
@@ -620,14 +627,15 @@ def _segment_range_partials(p, c_a, c_b, s_a, s_b, dz):
     return pr_a, pr_b
 
 
-def _segment_tau_partials(p, c_a, c_b, s_a, s_b, dz, w_a, w_b):
+def _segment_tau_partials(p, c_a, c_b, s_a, s_b, dz, w_a, w_b, dt=None):
     """∂τ/∂c_lo and ∂τ/∂c_hi of a non-turning segment of a layer [lo, hi].
 
     Fermat: ∂τ/∂c_i = -∫ φ_i /(c² s) dz, with φ the hat weights of the
     layer's nodes; the segment runs from weight w_a to w_b. Uses the closed
     forms M0 = ∫ dz/(c² s) and Δt = ∫ dz/(c s).
     """
-    _, dt, _ = segment_range_time(p, c_a, c_b, s_a, s_b, dz)
+    if dt is None:
+        dt = segment_time(p, c_a, c_b, s_a, s_b, dz)
     m0 = dz * (c_a + c_b) / (c_a * c_b * (s_a * c_b + s_b * c_a))
     dc = c_b - c_a
     tiny = np.abs(dc) <= 1e-9 * np.abs(c_a)
@@ -693,7 +701,8 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
     # (just inside: rounding in p = cos θ / c_s must not put it outside)
     theta_b = np.arccos(np.clip(c_s * tg.p_max, -1.0, 1.0)) * (1.0 + 1e-12)
     has_b = (tg.p_max < 1.0 / c_s) & (theta_b < _THETA_MAX)
-    b_interval = np.searchsorted(_breakpoints(med), theta_b, side="right") - 1
+    breaks = _breakpoints(med)
+    b_interval = np.searchsorted(breaks, theta_b, side="right") - 1
     q_b = np.clip(np.searchsorted(theta, theta_b) - 1, 0, theta.size - 2)
     b_cols = np.flatnonzero(has_b)
     tab_b = _table(med, np.cos(theta_b[b_cols]) / c_s, np.sin(theta_b[b_cols]), with_time=False)
@@ -755,7 +764,17 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
             change[q_b[b_cols], b_cols] = False
             hidden[q_b[b_cols], b_cols] = False
         rows, cols = np.nonzero(change)
-        parts = [(cols, theta[rows], theta[rows + 1], v[rows, cols], v[rows + 1, cols])]
+        parts = [
+            (
+                cols,
+                theta[rows],
+                theta[rows + 1],
+                v[rows, cols],
+                v[rows + 1, cols],
+                dv[rows, cols],
+                dv[rows + 1, cols],
+            )
+        ]
         if b_cols.size:
             res = _eval_paired(
                 med,
@@ -785,7 +804,8 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
                     & np.isfinite(fb)
                     & ((np.sign(fa) != np.sign(fb)) | (fa == 0.0))
                 )
-                parts.append((b_cols[sel], xa[sel], xb[sel], fa[sel], fb[sel]))
+                nan = np.full(sel.sum(), np.nan)
+                parts.append((b_cols[sel], xa[sel], xb[sel], fa[sel], fb[sel], nan, nan))
         hr, hc = np.nonzero(hidden)
         if hr.size:
             ext = _extremum(med, tg, hc, theta[hr], theta[hr + 1], up, n)
@@ -795,12 +815,20 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
             ve = res["range"] - tg.r[hc]
             sp = np.isfinite(ve) & (np.sign(ve) != np.sign(v[hr, hc]))
             hr, hc, ext, ve = hr[sp], hc[sp], ext[sp], ve[sp]
-            parts.append((hc, theta[hr], ext, v[hr, hc], ve))
-            parts.append((hc, ext, theta[hr + 1], ve, v[hr + 1, hc]))
-        cols, lo, hi, f_lo, f_hi = (np.concatenate(q) for q in zip(*parts, strict=True))
+            nan = np.full(hc.size, np.nan)
+            parts.append((hc, theta[hr], ext, v[hr, hc], ve, dv[hr, hc], nan))
+            parts.append((hc, ext, theta[hr + 1], ve, v[hr + 1, hc], nan, dv[hr + 1, hc]))
+        cols, lo, hi, f_lo, f_hi, d_lo, d_hi = (np.concatenate(q) for q in zip(*parts, strict=True))
         if cols.size == 0:
             continue
-        roots = _refine(med, tg, cols, lo, hi, f_lo, f_hi, up, n)
+        # The singular angles around each bracket: its interval's ends, and
+        # the target's own turning-point angle where that is nearer.
+        iv = np.searchsorted(breaks, 0.5 * (lo + hi), side="right") - 1
+        sa, sb = breaks[iv], breaks[iv + 1]
+        tb = np.where(has_b[cols], theta_b[cols], np.nan)
+        sa = np.where(tb <= lo, np.fmax(sa, tb), sa)
+        sb = np.where(tb >= hi, np.fmin(sb, tb), sb)
+        roots = _refine(med, tg, cols, lo, hi, f_lo, f_hi, d_lo, d_hi, sa, sb, up, n)
         good = np.isfinite(roots)
         found_t.append(cols[good])
         found_theta.append(roots[good])
@@ -817,17 +845,55 @@ def _solve(med: _Medium, tg: _Targets, *, max_turns: int, points_per_interval: i
     )
 
 
-def _refine(med, tg, idx, lo, hi, f_lo, f_hi, up, n, *, max_iter=60):
+def _hermite_root(f_lo, f_hi, m_lo, m_hi):
+    """Root in [0, 1] of the cubic Hermite interpolant with end values and slopes.
+
+    Falls back to the secant where a slope is unknown (NaN).
+    """
+    t = np.clip(f_lo / (f_lo - f_hi), 0.0, 1.0)
+    cubic = np.isfinite(m_lo) & np.isfinite(m_hi)
+    m0, m1 = np.where(cubic, m_lo, 0.0), np.where(cubic, m_hi, 0.0)
+    for _ in range(3):
+        t2, t3 = t * t, t * t * t
+        h = (2 * t3 - 3 * t2 + 1) * f_lo + (t3 - 2 * t2 + t) * m0
+        h = h + (-2 * t3 + 3 * t2) * f_hi + (t3 - t2) * m1
+        dh = (6 * t2 - 6 * t) * f_lo + (3 * t2 - 4 * t + 1) * m0
+        dh = dh + (-6 * t2 + 6 * t) * f_hi + (3 * t2 - 2 * t) * m1
+        step = np.where(cubic & (dh != 0), h / np.where(dh != 0, dh, 1.0), 0.0)
+        t = np.clip(t - step, 0.0, 1.0)
+    return t
+
+
+def _refine(med, tg, idx, lo, hi, f_lo, f_hi, d_lo, d_hi, sa, sb, up, n, *, max_iter=60):
     """Safeguarded Newton on R(|θ|) - r in brackets [lo, hi] with known end values.
 
-    Starts from the secant through the bracket ends, takes Newton steps
-    while they stay inside the (shrinking) bracket and bisects otherwise.
-    Returns the roots, NaN where none converged.
+    R behaves like a square root of the distance to the branch's singular
+    angles ``sa`` < lo and ``sb`` > hi (a turning point meeting a node or
+    the target depth), where Newton in θ crawls. So the iteration runs in
+    u with θ = sa + (sb - sa) sin²(πu/2), which makes R smooth at both ends.
+    It starts from the root of the cubic through the bracket ends (grid
+    values and slopes; the secant where a slope is unknown), takes Newton
+    steps while they stay inside the shrinking bracket and bisects
+    otherwise. Returns the roots in θ, NaN where none converged.
     """
     upv = np.full(idx.size, up)
     nv = np.full(idx.size, n)
-    lo, hi, f_lo = lo.copy(), hi.copy(), f_lo.copy()
-    x = lo - f_lo * (hi - lo) / (f_hi - f_lo)
+    width = sb - sa
+
+    def theta_of(u, k=slice(None)):
+        return sa[k] + width[k] * np.sin(0.5 * np.pi * u) ** 2
+
+    def u_of(theta):
+        return (2.0 / np.pi) * np.arcsin(np.sqrt(np.clip((theta - sa) / width, 0.0, 1.0)))
+
+    def dtheta_du(u, k=slice(None)):
+        return width[k] * 0.5 * np.pi * np.sin(np.pi * u)
+
+    lo, hi = u_of(lo), u_of(hi)
+    f_lo = f_lo.copy()
+    span = hi - lo
+    t = _hermite_root(f_lo, f_hi, d_lo * dtheta_du(lo) * span, d_hi * dtheta_du(hi) * span)
+    x = lo + t * span
     x = np.where((x > lo) & (x < hi), x, 0.5 * (lo + hi))
     x = np.where(f_lo == 0.0, lo, x)
     f_last = np.full(idx.size, np.inf)
@@ -839,9 +905,10 @@ def _refine(med, tg, idx, lo, hi, f_lo, f_hi, up, n, *, max_iter=60):
         if act.size == 0:
             break
         xa = x[act]
-        res = _eval_paired(med, tg, idx[act], xa, upv[act], nv[act], with_time=False)
+        th = theta_of(xa, act)
+        res = _eval_paired(med, tg, idx[act], th, upv[act], nv[act], with_time=False)
         f = res["range"] - r[act]
-        dfdx = res["drdp"] * (-np.sin(xa) / c_s)
+        dfdx = res["drdp"] * (-np.sin(th) / c_s) * dtheta_du(xa, act)
         same_side = np.sign(f) == np.sign(f_lo[act])
         lo_a = np.where(same_side, xa, lo[act])
         hi_a = np.where(same_side, hi[act], xa)
@@ -853,13 +920,13 @@ def _refine(med, tg, idx, lo, hi, f_lo, f_hi, up, n, *, max_iter=60):
         conv = np.abs(f) <= 1e-13 * np.maximum(1.0, r[act])
         # A Newton step this small leaves an error of its square: take it
         # without another evaluation (the caller's final evaluation checks).
-        tiny_step = inside & (np.abs(newton - xa) <= 1e-9 * np.maximum(xa, 1e-3))
-        narrow = (hi_a - lo_a) <= 4e-16 * np.maximum(hi_a, 1e-300)
+        tiny_step = inside & (np.abs(newton - xa) <= 1e-9)
+        narrow = (hi_a - lo_a) <= 1e-15
         done[act] = conv | narrow | tiny_step
         x[act] = np.where(conv, xa, x_new)
         f_last[act] = np.where(tiny_step & ~conv, 0.0, f)
     ok = np.isfinite(f_last) & (np.abs(f_last) <= 1e-6 * np.maximum(1.0, r))
-    return np.where(ok, x, np.nan)
+    return np.where(ok, theta_of(x), np.nan)
 
 
 def _extremum(med, tg, idx, lo, hi, up, n, *, n_iter=60):
@@ -925,7 +992,10 @@ def eigenrays_many(
     hit = np.abs(res["range"] - tg.r[t_idx]) <= 1e-9 * np.maximum(1.0, tg.r[t_idx])
     if not hit.all():
         t_idx, theta, up, n = t_idx[hit], theta[hit], up[hit], n[hit]
-        res = _eval_paired(med, tg, t_idx, theta, up, n, gradients=derivatives)
+        res = {
+            k: (v[hit] if isinstance(v, np.ndarray) and v.shape[:1] == hit.shape else v)
+            for k, v in res.items()
+        }
     launch = np.where(up, theta, -theta)
     p = res["p"]
     pc_t = p * res["c_t"]

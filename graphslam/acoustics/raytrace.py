@@ -47,7 +47,7 @@ def atanh_ratio(x):
     x = np.asarray(x, dtype=float)
     small = np.abs(x) < 1e-4
     xs = np.where(small, 0.5, x)
-    x2 = x * x
+    x2 = np.where(small, x, 0.0) ** 2
     return np.where(small, 1.0 + x2 / 3.0 + x2 * x2 / 5.0, np.arctanh(xs) / xs)
 
 
@@ -56,7 +56,7 @@ def sinh_ratio(x):
     x = np.asarray(x, dtype=float)
     small = np.abs(x) < 1e-4
     xs = np.where(small, 1.0, x)
-    x2 = x * x
+    x2 = np.where(small, x, 0.0) ** 2
     return np.where(small, 1.0 + x2 / 6.0 + x2 * x2 / 120.0, np.sinh(xs) / xs)
 
 
@@ -132,13 +132,26 @@ class _Medium:
     z: np.ndarray  # node depths
     c: np.ndarray  # node speeds
     source_node: int
+    reflect_surface: bool = False
 
     @classmethod
-    def build(cls, ssp: SoundSpeedProfile, source_depth_m: float) -> _Medium:
+    def build(
+        cls, ssp: SoundSpeedProfile, source_depth_m: float, reflect_surface: bool = False
+    ) -> _Medium:
         ssp.check_covers(source_depth_m, what="source depth")
+        if reflect_surface and ssp.top_m != 0.0:
+            raise ValueError(
+                f"surface reflection needs a profile starting at the surface, this one starts "
+                f"at {ssp.top_m} m" + (f" ({ssp.source})" if ssp.source else "")
+            )
         aug = ssp.with_nodes([source_depth_m])
         k = int(np.flatnonzero(aug.depth_m == source_depth_m)[0])
-        return cls(z=np.asarray(aug.depth_m), c=np.asarray(aug.speed_mps), source_node=k)
+        return cls(
+            z=np.asarray(aug.depth_m),
+            c=np.asarray(aug.speed_mps),
+            source_node=k,
+            reflect_surface=reflect_surface,
+        )
 
     @property
     def gradient(self) -> np.ndarray:
@@ -227,6 +240,11 @@ def _walk(medium: _Medium, elevation_rad, stop_value, mode: str, max_steps: int 
         idx = np.flatnonzero(active)
         nd = node[idx]
         down = sigma[idx] > 0
+        if medium.reflect_surface:
+            # Specular reflection at a pressure-release sea surface.
+            bounce = ~down & (nd == 0)
+            sigma[idx[bounce]] = -sigma[idx[bounce]]
+            down = down | bounce
         layer = np.where(down, nd, nd - 1)
         outside = (layer < 0) | (layer >= n_layers)
         if outside.any():
@@ -334,9 +352,17 @@ def _point(res) -> RayPoint:
 
 
 def trace_to_time(
-    ssp: SoundSpeedProfile, *, source_depth_m: float, elevation_rad, time_s
+    ssp: SoundSpeedProfile,
+    *,
+    source_depth_m: float,
+    elevation_rad,
+    time_s,
+    reflect_surface: bool = False,
 ) -> RayPoint:
     """Where rays launched at ``elevation_rad`` are after one-way ``time_s``.
+
+    With ``reflect_surface`` a ray reaching the sea surface (a profile
+    starting at 0 m) is reflected specularly instead of being lost.
 
     Examples
     --------
@@ -347,31 +373,51 @@ def trace_to_time(
     >>> round(float(pt.range_m), 6), round(float(pt.depth_m), 6)
     (259.807621, 200.0)
     """
-    return _point(_walk(_Medium.build(ssp, source_depth_m), elevation_rad, time_s, "time"))
+    medium = _Medium.build(ssp, source_depth_m, reflect_surface)
+    return _point(_walk(medium, elevation_rad, time_s, "time"))
 
 
 def trace_to_range(
-    ssp: SoundSpeedProfile, *, source_depth_m: float, elevation_rad, range_m
+    ssp: SoundSpeedProfile,
+    *,
+    source_depth_m: float,
+    elevation_rad,
+    range_m,
+    reflect_surface: bool = False,
 ) -> RayPoint:
     """Where rays launched at ``elevation_rad`` are at horizontal ``range_m``."""
-    return _point(_walk(_Medium.build(ssp, source_depth_m), elevation_rad, range_m, "range"))
+    medium = _Medium.build(ssp, source_depth_m, reflect_surface)
+    return _point(_walk(medium, elevation_rad, range_m, "range"))
 
 
 def trace_to_depth(
-    ssp: SoundSpeedProfile, *, source_depth_m: float, elevation_rad, depth_m
+    ssp: SoundSpeedProfile,
+    *,
+    source_depth_m: float,
+    elevation_rad,
+    depth_m,
+    reflect_surface: bool = False,
 ) -> RayPoint:
     """Where rays launched at ``elevation_rad`` first reach ``depth_m`` (NaN if never)."""
-    return _point(_walk(_Medium.build(ssp, source_depth_m), elevation_rad, depth_m, "depth"))
+    medium = _Medium.build(ssp, source_depth_m, reflect_surface)
+    return _point(_walk(medium, elevation_rad, depth_m, "depth"))
 
 
 def invert(
-    ssp: SoundSpeedProfile, *, source_depth_m: float, two_way_time_s, elevation_rad
+    ssp: SoundSpeedProfile,
+    *,
+    source_depth_m: float,
+    two_way_time_s,
+    elevation_rad,
+    reflect_surface: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The sonar's own inversion: (range_m, depth_m) of returns (τ two-way, θ at the sonar).
 
     Traces each launched ray for τ/2 with the given profile; this is how a
     forward-looking sonar turns (τ, θ) into a bottom point, and how an
-    outdated profile puts the bottom in the wrong place (seed §3.3).
+    outdated profile puts the bottom in the wrong place (seed §3.3). With
+    ``reflect_surface`` rays that the profile sends to the surface are
+    reflected there (as a sonar's ray tracer would), else they give NaN.
 
     Examples
     --------
@@ -385,6 +431,7 @@ def invert(
         source_depth_m=source_depth_m,
         elevation_rad=elevation_rad,
         time_s=0.5 * np.asarray(two_way_time_s, dtype=float),
+        reflect_surface=reflect_surface,
     )
     return pt.range_m, pt.depth_m
 
@@ -408,6 +455,7 @@ def ray_path(
     max_range_m: float | None = None,
     max_time_s: float | None = None,
     n_points: int = 200,
+    reflect_surface: bool = False,
 ) -> RayPath:
     """Sample one launched ray uniformly in time, up to a range or a time.
 
@@ -416,7 +464,7 @@ def ray_path(
     """
     if (max_range_m is None) == (max_time_s is None):
         raise ValueError("ray_path: give exactly one of max_range_m and max_time_s")
-    medium = _Medium.build(ssp, source_depth_m)
+    medium = _Medium.build(ssp, source_depth_m, reflect_surface)
     if max_time_s is None:
         t_end = float(_walk(medium, elevation_rad, max_range_m, "range")[2])
         hi = 1.0

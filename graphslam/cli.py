@@ -1,0 +1,388 @@
+"""The ``graphslam`` command line: eigenrays from a cast file, and the seed's mismatch demo.
+
+A thin shell over the library for people at a terminal: it parses
+arguments, calls :mod:`graphslam.acoustics` and :mod:`graphslam.studies`,
+and prints the results (a table or JSON) on stdout. Bad input (a missing
+or unreadable file, a depth outside the profile, a negative range, a
+section the file does not have, ...) is reported as one line
+``graphslam: error: <message>`` on stderr with exit status 2, like an
+argparse usage error; log messages go to stderr (WARNING by default, INFO
+with ``-v``). Nothing here computes physics: eigenrays, inversion and the
+mismatch study live in the library, figures in :mod:`graphslam.plots`.
+
+Examples
+--------
+>>> main(["eigenray", "--ssp", "missing.csv", "--source-depth", "60",
+...       "--range", "1852", "--target-depth", "207.6"])
+2
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import math
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from graphslam import __version__
+
+log = logging.getLogger(__name__)
+
+PROG = "graphslam"
+
+
+# -- helpers -------------------------------------------------------------------
+
+
+def _finite(value: float) -> float | None:
+    """A float for JSON: None for NaN or infinity (strict JSON has no NaN)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _fmt(value: float, spec: str = ".2f", unit: str = " m") -> str:
+    return f"{value:{spec}}{unit}" if math.isfinite(value) else "n/a"
+
+
+@contextlib.contextmanager
+def _stderr_logging(verbose: int) -> Iterator[None]:
+    """Log records of every logger to the current stderr while the command runs.
+
+    A handler of our own (removed afterwards) rather than
+    ``logging.basicConfig``: the latter does nothing once any handler exists
+    and would leave state behind for the next call of :func:`main`.
+    """
+    level = logging.INFO if verbose else logging.WARNING
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setLevel(level)
+    handler.setFormatter(logging.Formatter("%(name)s: %(levelname)s: %(message)s"))
+    root = logging.getLogger()
+    old_level = root.level
+    root.addHandler(handler)
+    root.setLevel(level)
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(old_level)
+
+
+def _error_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+# -- eigenray ------------------------------------------------------------------
+
+
+def _eigenray_records(rays, source: str) -> list[dict]:
+    return [
+        {
+            "branch": ray.branch,
+            "kind": ray.kind,
+            "travel_time_s": ray.travel_time_s,
+            "two_way_time_s": 2.0 * ray.travel_time_s,
+            "launch_elevation_deg": math.degrees(ray.launch_elevation_rad),
+            "arrival_elevation_deg": math.degrees(ray.arrival_elevation_rad),
+            "ray_parameter": ray.ray_parameter,
+            "n_turns": ray.n_turns,
+            "profile_source": source,
+        }
+        for ray in rays
+    ]
+
+
+def _cmd_eigenray(args: argparse.Namespace) -> int:
+    from graphslam.acoustics.casts import read_cast
+    from graphslam.acoustics.eigenrays import eigenrays
+
+    if not (math.isfinite(args.range) and args.range > 0.0):
+        raise ValueError(f"--range {args.range} m must be a finite, positive horizontal range")
+    casts = read_cast(args.ssp)
+    if not 0 <= args.section < len(casts):
+        raise ValueError(
+            f"{args.ssp}: --section {args.section} does not exist; the file holds "
+            f"{len(casts)} section(s), numbered 0 to {len(casts) - 1}"
+        )
+    cast = casts[args.section]
+    ssp = cast.profile
+    source = cast.source or ssp.source or str(args.ssp)
+    log.info(
+        "%s: %d nodes, %.2f to %.2f m (%s)",
+        source,
+        ssp.n_nodes,
+        ssp.top_m,
+        ssp.bottom_m,
+        cast.instrument,
+    )
+    rays = eigenrays(
+        ssp,
+        source_depth_m=args.source_depth,
+        target_depth_m=args.target_depth,
+        range_m=args.range,
+        bottom_depth_m=args.bottom_depth,
+    )
+    if args.json:
+        print(json.dumps(_eigenray_records(rays, source), indent=2, allow_nan=False))
+        return 0
+    print(
+        f"profile: {source} ({cast.instrument}), {ssp.top_m:.2f} to {ssp.bottom_m:.2f} m, "
+        f"{ssp.n_nodes} nodes"
+    )
+    print(
+        f"source {args.source_depth:g} m, target {args.target_depth:g} m at range "
+        f"{args.range:g} m" + (f", bottom {args.bottom_depth:g} m" if args.bottom_depth else "")
+    )
+    if not rays:
+        print("no eigenray (shadow zone)")
+        return 0
+    header = (
+        f"{'branch':<8}{'kind':<15}{'one-way (s)':>13}{'two-way (s)':>13}"
+        f"{'launch (deg)':>14}{'arrival (deg)':>15}"
+    )
+    print(header)
+    for ray in rays:
+        print(
+            f"{ray.branch:<8}{ray.kind:<15}{ray.travel_time_s:>13.6f}"
+            f"{2.0 * ray.travel_time_s:>13.6f}{math.degrees(ray.launch_elevation_rad):>14.4f}"
+            f"{math.degrees(ray.arrival_elevation_rad):>15.4f}"
+        )
+    return 0
+
+
+# -- demo-mismatch -------------------------------------------------------------
+
+
+def _nan_stat(stat, result) -> float:
+    err = np.abs(result.fan_depth_error_m)
+    return float(stat(err)) if np.isfinite(err).any() else math.nan
+
+
+def _mismatch_document(result) -> dict:
+    cfg = result.config
+    return {
+        "source_depth_m": cfg.source_depth_m,
+        "bottom_intercept_m": cfg.bottom_intercept_m,
+        "bottom_slope": cfg.bottom_slope,
+        "target_range_m": result.target_range_m,
+        "true_profile": result.true_profile.source,
+        "outdated_profile": result.outdated_profile.source,
+        "n_launched": int(cfg.launch_elevation_rad.size),
+        "n_returns": int(result.two_way_time_s.size),
+        "true_depth_m": result.true_depth_at_target_m,
+        "perceived_depth_m": _finite(result.perceived_depth_at_target_m),
+        "fan_depth_error_median_abs_m": _finite(_nan_stat(np.nanmedian, result)),
+        "fan_depth_error_max_abs_m": _finite(_nan_stat(np.nanmax, result)),
+        "eigenrays": [
+            {
+                "branch": ray.branch,
+                "kind": ray.kind,
+                "launch_elevation_deg": math.degrees(ray.launch_elevation_rad),
+                "travel_time_s": ray.travel_time_s,
+                "two_way_time_s": 2.0 * ray.travel_time_s,
+                "perceived_range_m": _finite(r),
+                "perceived_depth_m": _finite(z),
+            }
+            for ray, r, z in zip(
+                result.eigenrays,
+                result.eigenray_perceived_range_m,
+                result.eigenray_perceived_depth_m,
+                strict=True,
+            )
+        ],
+        "returns": [
+            {
+                "launch_elevation_deg": math.degrees(theta),
+                "two_way_time_s": float(tau),
+                "hit_range_m": float(r),
+                "hit_depth_m": float(z),
+                "perceived_range_m": _finite(pr),
+                "perceived_depth_m": _finite(pz),
+            }
+            for theta, tau, r, z, pr, pz in zip(
+                result.launch_elevation_rad,
+                result.two_way_time_s,
+                result.hit_range_m,
+                result.hit_depth_m,
+                result.perceived_range_m,
+                result.perceived_depth_m,
+                strict=True,
+            )
+        ],
+    }
+
+
+def _write_mismatch_files(result, document: dict, out: Path) -> dict[str, str]:
+    from matplotlib.figure import Figure
+
+    from graphslam.plots.rays import plot_mismatch
+
+    out.mkdir(parents=True, exist_ok=True)
+    # A bare Figure, not pyplot: no backend is chosen and nothing stays open.
+    fig = Figure(figsize=(8.0, 8.0), layout="constrained")
+    plot_mismatch(result, axes=fig.subplots(2, 1, sharex=True))
+    png = out / "mismatch.png"
+    fig.savefig(png, dpi=120)
+    path_json = out / "mismatch.json"
+    path_json.write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
+    return {"figure": str(png), "numbers": str(path_json)}
+
+
+def _cmd_demo_mismatch(args: argparse.Namespace) -> int:
+    from graphslam.studies.mismatch import MismatchConfig, run_mismatch
+
+    config = (
+        MismatchConfig()
+        if args.source_depth is None
+        else MismatchConfig(source_depth_m=args.source_depth)
+    )
+    result = run_mismatch(config)
+    document = _mismatch_document(result)
+    files = _write_mismatch_files(result, document, Path(args.out)) if args.out else {}
+    if args.json:
+        print(json.dumps(document | {"files": files}, indent=2, allow_nan=False))
+        return 0
+    where = f"{result.target_range_m:g} m ahead"
+    print("SSP mismatch at the shelf break (seed section 3.3, Fig. 8)")
+    print(f"  sonar depth        {config.source_depth_m:g} m")
+    print(f"  true SSP           {result.true_profile.source}")
+    print(f"  outdated SSP       {result.outdated_profile.source}")
+    print(
+        f"  seabed             {config.bottom_intercept_m:g} - {config.bottom_slope:g} r m; "
+        f"{document['n_returns']} of {document['n_launched']} launched rays reach it"
+    )
+    print(f"  true depth {where}:      {_fmt(result.true_depth_at_target_m)}")
+    if math.isfinite(result.perceived_depth_at_target_m):
+        print(f"  perceived depth {where}: {_fmt(result.perceived_depth_at_target_m)}")
+    else:
+        farthest = float(np.nanmax(result.perceived_range_m, initial=-np.inf))
+        print(
+            f"  perceived depth {where}: n/a (the perceived bottom does not reach it; "
+            f"farthest perceived return at {_fmt(farthest, '.1f')})"
+        )
+    print(
+        f"  single-ping chart error over the fan (perceived - true seabed): median "
+        f"{_fmt(_nan_stat(np.nanmedian, result))}, worst {_fmt(_nan_stat(np.nanmax, result))}"
+    )
+    if not result.eigenrays:
+        print(f"  no eigenray to the seabed {where} (shadow zone)")
+    for ray, r, z in zip(
+        result.eigenrays,
+        result.eigenray_perceived_range_m,
+        result.eigenray_perceived_depth_m,
+        strict=True,
+    ):
+        seen = (
+            f"perceived at range {_fmt(r, '.1f')}, depth {_fmt(z)}"
+            if math.isfinite(z)
+            else "perceived: none (the ray leaves the outdated profile)"
+        )
+        print(
+            f"  eigenray {ray.branch:<6} launch {math.degrees(ray.launch_elevation_rad):+8.3f} deg"
+            f"  two-way {2.0 * ray.travel_time_s:.6f} s  {seen}"
+        )
+    for label, path in files.items():
+        print(f"wrote {label}: {path}")
+    return 0
+
+
+# -- parser and entry point ----------------------------------------------------
+
+
+def _parser() -> argparse.ArgumentParser:
+    verbose = argparse.ArgumentParser(add_help=False)
+    # SUPPRESS: a -v before the subcommand is not reset by the subparser's default.
+    verbose.add_argument(
+        "-v", "--verbose", action="count", default=argparse.SUPPRESS, help="log at INFO level"
+    )
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Factor-graph underwater navigation with ray-traced acoustics.",
+    )
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    eig = sub.add_parser(
+        "eigenray",
+        parents=[verbose],
+        help="every reflection-free eigenray from a sonar to a target through a cast",
+        description="Read a sound speed cast and print every reflection-free eigenray "
+        "from the source to the target (one-way times; elevations positive up).",
+    )
+    eig.add_argument(
+        "--ssp", required=True, metavar="FILE", help="cast file (any supported format)"
+    )
+    eig.add_argument(
+        "--section", type=int, default=0, metavar="N", help="cast index in the file (default 0)"
+    )
+    eig.add_argument(
+        "--source-depth", type=float, required=True, metavar="M", help="sonar depth (m)"
+    )
+    eig.add_argument("--range", type=float, required=True, metavar="M", help="horizontal range (m)")
+    eig.add_argument(
+        "--target-depth", type=float, required=True, metavar="M", help="target depth (m)"
+    )
+    eig.add_argument(
+        "--bottom-depth",
+        type=float,
+        default=None,
+        metavar="M",
+        help="seabed depth (m): rays may not go deeper (default: the cast's last node)",
+    )
+    eig.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    eig.set_defaults(func=_cmd_eigenray)
+
+    demo = sub.add_parser(
+        "demo-mismatch",
+        parents=[verbose],
+        help="the seed's SSP-mismatch demonstration (section 3.3, Fig. 8)",
+        description="Trace a sonar fan to a sloping seabed through the shelf-break profile "
+        "and invert the returns with the outdated offshore profile.",
+    )
+    demo.add_argument(
+        "--out", default=None, metavar="DIR", help="write mismatch.png and mismatch.json here"
+    )
+    demo.add_argument(
+        "--source-depth", type=float, default=None, metavar="M", help="sonar depth (m, default 60)"
+    )
+    demo.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    demo.set_defaults(func=_cmd_demo_mismatch)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0 success, 2 bad input or usage).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name; default ``sys.argv[1:]``.
+    """
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # usage errors (2), --help and --version (0)
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    with _stderr_logging(args.verbose):
+        try:
+            return args.func(args)
+        except BrokenPipeError:
+            # stdout closed early (piped into head): not bad input; stay quiet.
+            with contextlib.suppress(OSError, ValueError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 1
+        except (ValueError, OSError) as exc:
+            print(f"{PROG}: error: {_error_line(exc)}", file=sys.stderr)
+            return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
