@@ -333,8 +333,9 @@ MEASUREMENT_TABLES: dict[str, type[Table]] = {
 
 
 def _frozen_mapping(value) -> Mapping:
-    return MappingProxyType({k: (_frozen_mapping(v) if isinstance(v, Mapping) else v)
-                             for k, v in dict(value).items()})
+    return MappingProxyType(
+        {k: (_frozen_mapping(v) if isinstance(v, Mapping) else v) for k, v in dict(value).items()}
+    )
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -1,0 +1,43 @@
+"""The mission log: the on-disk seam between simulators, recorded data and estimators."""
+
+from graphslam.missionlog.records import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    MEASUREMENT_TABLES,
+    AssociationTruth,
+    CastNodeTable,
+    CastTable,
+    ContactTruth,
+    DepthTable,
+    DetectionTable,
+    FanTable,
+    InsTable,
+    MissionLog,
+    NavFixTable,
+    PingTable,
+    Table,
+    TrackTruth,
+    Truth,
+    VelocimeterTable,
+)
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "MEASUREMENT_TABLES",
+    "AssociationTruth",
+    "CastNodeTable",
+    "CastTable",
+    "ContactTruth",
+    "DepthTable",
+    "DetectionTable",
+    "FanTable",
+    "InsTable",
+    "MissionLog",
+    "NavFixTable",
+    "PingTable",
+    "Table",
+    "TrackTruth",
+    "Truth",
+    "VelocimeterTable",
+]
