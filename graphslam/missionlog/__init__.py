@@ -1,5 +1,6 @@
 """The mission log: the on-disk seam between simulators, recorded data and estimators."""
 
+from graphslam.missionlog.io import read_log, write_log
 from graphslam.missionlog.records import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -40,4 +41,6 @@ __all__ = [
     "TrackTruth",
     "Truth",
     "VelocimeterTable",
+    "read_log",
+    "write_log",
 ]
