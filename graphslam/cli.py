@@ -293,6 +293,49 @@ def _cmd_demo_mismatch(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- scenarios -------------------------------------------------------------------
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from scenarios.config import list_presets
+
+    presets = list_presets()
+    width = max(len(name) for name, _ in presets)
+    for name, description in presets:
+        print(f"{name:<{width}}  {description}")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from graphslam.missionlog import write_log
+    from scenarios.config import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    log = scenario.simulate(seed=args.seed)
+    path = write_log(log, args.out)
+    n_ping = len(log.pings)
+    duration = float(log.ins.time_s[-1] - log.ins.time_s[0]) if len(log.ins) else 0.0
+    print(
+        f"scenario {scenario.name} (seed {log.meta['seed']}): {duration:.0f} s, "
+        f"{n_ping} pings, {len(log.detections)} detections, {len(log.fan)} fan cells, "
+        f"{len(log.truth.contacts)} contacts, {len(log.casts)} historical casts"
+    )
+    print(f"wrote mission log: {path}")
+    if args.figure:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from graphslam.plots.mission import plot_mission
+
+        ax = plot_mission(log)
+        ax.figure.savefig(args.figure, dpi=120, bbox_inches="tight")
+        plt.close(ax.figure)
+        print(f"wrote figure: {args.figure}")
+    return 0
+
+
 # -- parser and entry point ----------------------------------------------------
 
 
@@ -355,6 +398,33 @@ def _parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--json", action="store_true", help="print the numbers as JSON")
     demo.set_defaults(func=_cmd_demo_mismatch)
+
+    scen = sub.add_parser("scenarios", parents=[verbose], help="list the shipped scenario presets")
+    scen.set_defaults(func=_cmd_scenarios)
+
+    sim = sub.add_parser(
+        "simulate",
+        parents=[verbose],
+        help="simulate a scenario (preset name or TOML file) into a mission log",
+        description="Simulate a scenario and write its mission log (NetCDF-4). "
+        "The same scenario and seed give the same file, byte for byte.",
+    )
+    sim.add_argument("scenario", metavar="SCENARIO", help="preset name or path to a TOML file")
+    sim.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="random seed (default: the scenario's own)",
+    )
+    sim.add_argument("--out", required=True, metavar="LOG", help="mission log file to write")
+    sim.add_argument(
+        "--figure",
+        default=None,
+        metavar="PNG",
+        help="also draw the tracks, contacts and sonar coverage",
+    )
+    sim.set_defaults(func=_cmd_simulate)
     return parser
 
 
