@@ -336,6 +336,34 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_world_figures(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from scenarios.blake_plateau import BlakePlateauWorld
+    from scenarios.figures import plot_seabed, plot_transit_profiles, plot_transit_section
+    from scenarios.transit import SabTransitWorld
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    transit = SabTransitWorld.build(np.random.default_rng(args.seed))
+    blake = BlakePlateauWorld.build(np.random.default_rng(args.seed))
+    figures = {
+        "transit_section.png": (lambda ax: plot_transit_section(transit, ax=ax), (11, 4.5)),
+        "transit_profiles.png": (lambda ax: plot_transit_profiles(transit, ax=ax), (6, 6)),
+        "blake_plateau_seabed.png": (lambda ax: plot_seabed(blake, ax=ax), (7, 6)),
+    }
+    for name, (draw, size) in figures.items():
+        fig, ax = plt.subplots(figsize=size)
+        draw(ax)
+        fig.savefig(out / name, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        print(f"wrote figure: {out / name}")
+    return 0
+
+
 # -- parser and entry point ----------------------------------------------------
 
 
@@ -425,6 +453,15 @@ def _parser() -> argparse.ArgumentParser:
         help="also draw the tracks, contacts and sonar coverage",
     )
     sim.set_defaults(func=_cmd_simulate)
+
+    wfig = sub.add_parser(
+        "world-figures",
+        parents=[verbose],
+        help="draw the transit's SSP section and profiles (seed Figs. 6-7) and the CRM seabed",
+    )
+    wfig.add_argument("--out", required=True, metavar="DIR", help="folder for the PNG files")
+    wfig.add_argument("--seed", type=int, default=0, metavar="N", help="world seed (default 0)")
+    wfig.set_defaults(func=_cmd_world_figures)
     return parser
 
 
