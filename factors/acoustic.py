@@ -1,0 +1,204 @@
+"""The acoustic factors: FLS detections and the sound velocimeter, ray-traced through c(z; a).
+
+The acoustic factor ties a sonar position X(k), a contact L(j) and the EOF
+coefficients A(e) of the sound speed epoch to one FLS arrival (two-way time,
+elevation, bearing). Its prediction is the eigenray through the profile
+c(z) = c̄(z) + Σ a_i φ_i(z) on the same branch as the measurement (nearest
+launch elevation), with the analytic Jacobians of
+:func:`graphslam.acoustics.measurement.predict_fls` chained through the EOF
+modes. Where the current estimate has no eigenray to the contact (a shadow
+zone for this SSP and geometry) the factor is inactive at that
+linearization point (zero error and Jacobian) and counts it in its
+:class:`FactorStats`; the solver sees no pull from a prediction it cannot
+make. The velocimeter factor compares c(z_k; a) with the sound speed
+measured at the array. Both are GTSAM ``CustomFactor``s; their error
+functions capture only plain records (never the graph or the solver).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from factors.keys import A, L, X
+from graphslam.acoustics import EOFBasis, SoundSpeedProfile
+from graphslam.acoustics.measurement import predict_fls, wrap_angle
+
+
+@dataclass(frozen=True, eq=False)
+class SspModel:
+    """The sound speed model of the graph: an EOF basis, or a fixed profile (no A keys).
+
+    Examples
+    --------
+    >>> fixed = SspModel.fixed(SoundSpeedProfile(depth_m=[0, 300], speed_mps=[1500, 1490]))
+    >>> fixed.n_coefficients
+    0
+    """
+
+    basis: EOFBasis | None = None
+    profile_fixed: SoundSpeedProfile | None = None
+
+    @classmethod
+    def fixed(cls, profile: SoundSpeedProfile) -> SspModel:
+        return cls(basis=None, profile_fixed=profile)
+
+    @classmethod
+    def eof(cls, basis: EOFBasis) -> SspModel:
+        return cls(basis=basis, profile_fixed=None)
+
+    @property
+    def n_coefficients(self) -> int:
+        return 0 if self.basis is None else self.basis.n_modes
+
+    def profile(self, coefficients=None) -> SoundSpeedProfile:
+        if self.basis is None:
+            return self.profile_fixed
+        return self.basis.profile(np.asarray(coefficients, dtype=float))
+
+    def speed_jacobian(self) -> np.ndarray:
+        """d(node speeds)/d(coefficients), (n_nodes, k)."""
+        if self.basis is None:
+            return np.zeros((self.profile_fixed.n_nodes, 0))
+        return self.basis.speed_jacobian()
+
+
+@dataclass
+class FactorStats:
+    """Counts kept by factors across linearizations (mutable on purpose: diagnostics)."""
+
+    evaluations: int = 0
+    inactive: int = 0
+    outside_profile: int = 0
+    by_reason: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FlsArrival:
+    """One FLS detection as the factor needs it (plain numbers, picklable)."""
+
+    two_way_time_s: float
+    elevation_rad: float
+    bearing_rad: float
+    sigma_time_s: float
+    sigma_elevation_rad: float
+    sigma_bearing_rad: float
+    heading_rad: float
+
+    def noise_sigmas(self) -> np.ndarray:
+        return np.array([self.sigma_time_s, self.sigma_elevation_rad, self.sigma_bearing_rad])
+
+
+def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
+    """Residual (predicted - measured) and Jacobians (sonar, contact, coefficients).
+
+    Returns ``(error (3,), H_sonar (3,3), H_contact (3,3), H_coeff (3,k), ok)``; with
+    ``ok`` False (no eigenray, or a point outside the profile) everything is zero.
+    """
+    k = model.n_coefficients
+    zeros = (np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, k)))
+    ssp = model.profile(coefficients)
+    sonar = np.asarray(sonar, dtype=float)
+    contact = np.asarray(contact, dtype=float)
+    top, bottom = ssp.top_m, ssp.bottom_m
+    if not (top <= sonar[2] <= bottom and top <= contact[2] <= bottom):
+        return (*zeros, False)
+    pred = predict_fls(
+        ssp,
+        sonar_east_m=sonar[0],
+        sonar_north_m=sonar[1],
+        sonar_depth_m=sonar[2],
+        heading_rad=arrival.heading_rad,
+        contact_east_m=[contact[0]],
+        contact_north_m=[contact[1]],
+        contact_depth_m=[contact[2]],
+        elevation_hint_rad=[arrival.elevation_rad],
+        bottom_depth_m=max(contact[2], sonar[2]),
+    )
+    if not np.isfinite(pred.two_way_time_s[0]):
+        return (*zeros, False)
+    err = np.array(
+        [
+            pred.two_way_time_s[0] - arrival.two_way_time_s,
+            pred.elevation_rad[0] - arrival.elevation_rad,
+            wrap_angle(pred.bearing_rad[0] - arrival.bearing_rad),
+        ]
+    )
+    h_coeff = pred.d_speed[0] @ model.speed_jacobian()
+    return err, pred.d_sonar[0].copy(), pred.d_contact[0].copy(), h_coeff, True
+
+
+def acoustic_factor(
+    k: int,
+    j: int,
+    arrival: FlsArrival,
+    model: SspModel,
+    *,
+    epoch: int = 0,
+    huber_k: float | None = None,
+    stats: FactorStats | None = None,
+) -> gtsam.CustomFactor:
+    """The FLS factor on X(k), L(j) (and A(epoch) when the model has EOFs).
+
+    ``huber_k`` (in σ units) makes it robust against false alarms and
+    outliers (``noiseModel.Robust`` with a Huber kernel).
+    """
+    noise = gtsam.noiseModel.Diagonal.Sigmas(arrival.noise_sigmas())
+    if huber_k is not None:
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(huber_k), noise
+        )
+    with_eof = model.n_coefficients > 0
+    keys = [X(k), L(j)] + ([A(epoch)] if with_eof else [])
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        sonar = values.atVector(this.keys()[0])
+        contact = values.atVector(this.keys()[1])
+        coeff = values.atVector(this.keys()[2]) if with_eof else None
+        err, hs, hc, ha, ok = acoustic_error(arrival, model, sonar, contact, coeff)
+        if stats is not None:
+            stats.evaluations += 1
+            stats.inactive += int(not ok)
+        if H is not None:
+            H[0] = hs
+            H[1] = hc
+            if with_eof:
+                H[2] = ha
+        return err
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def velocimeter_error(speed_mps: float, model: SspModel, sonar, coefficients):
+    """Residual c(z; a) - c_measured and Jacobians by sonar position (1,3) and a (1,k)."""
+    ssp = model.profile(coefficients)
+    z = float(np.clip(sonar[2], ssp.top_m, ssp.bottom_m))
+    err = np.array([float(ssp.speed(z)) - speed_mps])
+    h_x = np.zeros((1, 3))
+    h_x[0, 2] = float(ssp.gradient(z))
+    h_a = ssp.interpolation_weights([z]) @ model.speed_jacobian()
+    return err, h_x, h_a
+
+
+def velocimeter_factor(
+    k: int, speed_mps: float, sigma_mps: float, model: SspModel, *, epoch: int = 0
+) -> gtsam.CustomFactor:
+    """The sound velocimeter at the array: c(depth of X(k); A(epoch)) = measured."""
+    if model.n_coefficients == 0:
+        raise ValueError(
+            "velocimeter_factor needs an EOF model (a fixed profile has nothing to estimate)"
+        )
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_mps))
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        sonar = values.atVector(this.keys()[0])
+        coeff = values.atVector(this.keys()[1])
+        err, h_x, h_a = velocimeter_error(speed_mps, model, sonar, coeff)
+        if H is not None:
+            H[0] = h_x
+            H[1] = h_a
+        return err
+
+    return gtsam.CustomFactor(noise, [X(k), A(epoch)], error)

@@ -1,0 +1,15 @@
+"""Variable keys of the factor graph, defined once.
+
+- ``X(k)``: sonar position (east, north, depth) at ping k, a 3-vector (m);
+- ``B(k)``: INS velocity bias β (east, north) at ping k, a 2-vector (m/s);
+- ``L(j)``: bottom contact j (east, north, depth), a 3-vector (m);
+- ``A(e)``: EOF coefficients of sound speed epoch e, a k-vector (m/s).
+
+Positions are plain vectors, not poses: the INS heading is far better than
+the sonar's bearing (0.05° against 0.3°), so headings enter the acoustic
+factor as known quantities and every variable lives in a vector space.
+"""
+
+from gtsam.symbol_shorthand import A, B, L, X
+
+__all__ = ["A", "B", "L", "X"]

@@ -1,0 +1,212 @@
+"""Every factor: residuals against hand formulas, Jacobians against numerical derivatives."""
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.utils.numerical_derivative import numericalDerivative11
+from numpy.testing import assert_allclose
+
+from factors import linear
+from factors.acoustic import (
+    FactorStats,
+    FlsArrival,
+    SspModel,
+    acoustic_error,
+    acoustic_factor,
+    velocimeter_factor,
+)
+from factors.keys import A, B, L, X
+from graphslam.acoustics import SoundSpeedProfile, build_eof_basis
+
+SUMMER = SoundSpeedProfile(
+    depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
+    speed_mps=[1540, 1539, 1535, 1525, 1515, 1508, 1504, 1502, 1500, 1499, 1499],
+)
+
+
+def _basis(seed=0, n=6):
+    rng = np.random.default_rng(seed)
+    z = SUMMER.depth_m
+    shapes = np.stack([np.exp(-z / 40.0), np.exp(-(((z - 60) / 30.0) ** 2)), z / 250.0])
+    casts = [
+        SUMMER.replace_speeds(SUMMER.speed_mps + rng.normal(0, 2.0, 3) @ shapes) for _ in range(n)
+    ]
+    return build_eof_basis(casts, n_modes=3)
+
+
+MODEL = SspModel.eof(_basis())
+SONAR = np.array([100.0, -600.0, 58.0])
+CONTACT = np.array([-1650.0, -420.0, 205.0])
+
+
+COEFF = np.array([0.5, -0.3, 0.2])
+
+
+def _arrival(model=MODEL, coeff=COEFF, sonar=SONAR, contact=CONTACT):
+    """A measurement made exactly from a nearby state, then offset a little."""
+    from graphslam.acoustics.measurement import predict_fls
+
+    pred = predict_fls(
+        model.profile(coeff),
+        sonar_east_m=sonar[0],
+        sonar_north_m=sonar[1],
+        sonar_depth_m=sonar[2],
+        heading_rad=np.radians(275.0),
+        contact_east_m=[contact[0]],
+        contact_north_m=[contact[1]],
+        contact_depth_m=[contact[2]],
+        bottom_depth_m=contact[2],
+    )
+    assert np.isfinite(pred.two_way_time_s[0])
+    return FlsArrival(
+        two_way_time_s=pred.two_way_time_s[0] + 1e-4,
+        elevation_rad=pred.elevation_rad[0] - 2e-3,
+        bearing_rad=pred.bearing_rad[0] + 3e-3,
+        sigma_time_s=2e-4,
+        sigma_elevation_rad=5e-3,
+        sigma_bearing_rad=5e-3,
+        heading_rad=np.radians(275.0),
+    )
+
+
+def _values(**vectors):
+    v = gtsam.Values()
+    for key, vec in vectors.items():
+        v.insert(int(key), np.asarray(vec, dtype=float))
+    return v
+
+
+def _check_jacobians(factor, values, keys, *, delta=1e-5, rtol=1e-5, atol=1e-7):
+    """Whitened Jacobians of the linearized factor against central differences."""
+    lin = factor.linearize(values)
+    a_full, _ = lin.jacobian()
+    col = 0
+    for key in keys:
+        x0 = values.atVector(key)
+        dim = x0.size
+
+        def h(x, key=key):
+            v = gtsam.Values(values)
+            v.update(key, x)
+            # Linearized at v, a factor's whitened residual is -b (works for the
+            # native linear containers too, which lack whitenedError).
+            return -factor.linearize(v).jacobian()[1]
+
+        numeric = numericalDerivative11(h, x0, delta)
+        block = a_full[:, col : col + dim]
+        assert block.shape == numeric.shape
+        assert_allclose(
+            block, numeric, rtol=rtol, atol=atol, err_msg=f"key {gtsam.DefaultKeyFormatter(key)}"
+        )
+        col += dim
+    assert a_full.shape[1] == col
+
+
+def test_acoustic_factor_jacobians_with_eof():
+    arrival = _arrival()
+    stats = FactorStats()
+    factor = acoustic_factor(3, 7, arrival, MODEL, epoch=1, stats=stats)
+    values = _values(**{str(X(3)): SONAR, str(L(7)): CONTACT, str(A(1)): [0.4, -0.2, 0.1]})
+    _check_jacobians(factor, values, [X(3), L(7), A(1)], delta=1e-2)
+    assert stats.evaluations > 0
+    assert stats.inactive == 0
+
+
+def test_acoustic_factor_residual_is_prediction_minus_measurement():
+    arrival = _arrival()
+    values = _values(**{str(X(0)): SONAR, str(L(0)): CONTACT, str(A(0)): [0.5, -0.3, 0.2]})
+    factor = acoustic_factor(0, 0, arrival, MODEL)
+    assert_allclose(factor.unwhitenedError(values), [-1e-4, 2e-3, -3e-3], rtol=1e-9, atol=1e-12)
+
+
+def test_acoustic_factor_with_fixed_profile_has_two_keys():
+    model = SspModel.fixed(SUMMER)
+    arrival = _arrival(model=model, coeff=None)
+    factor = acoustic_factor(0, 0, arrival, model)
+    assert factor.keys() == [X(0), L(0)]
+    values = _values(**{str(X(0)): SONAR + [2.0, -1.0, 0.5], str(L(0)): CONTACT})
+    _check_jacobians(factor, values, [X(0), L(0)], delta=1e-2)
+
+
+def test_acoustic_factor_inactive_in_shadow_zone():
+    ssp = SoundSpeedProfile(depth_m=[0.0, 30.0, 60.0], speed_mps=[1500.0, 1540.0, 1500.0])
+    model = SspModel.fixed(ssp)
+    arrival = FlsArrival(
+        two_way_time_s=5.0,
+        elevation_rad=0.0,
+        bearing_rad=0.0,
+        sigma_time_s=1e-4,
+        sigma_elevation_rad=1e-3,
+        sigma_bearing_rad=1e-3,
+        heading_rad=0.0,
+    )
+    stats = FactorStats()
+    factor = acoustic_factor(0, 0, arrival, model, stats=stats)
+    values = _values(**{str(X(0)): [0.0, 0.0, 30.0], str(L(0)): [0.0, 4000.0, 30.5]})
+    assert factor.error(values) == 0.0
+    assert stats.inactive == 1
+    err, hs, hc, ha, ok = acoustic_error(arrival, model, [0, 0, 30.0], [0, 4000.0, 30.5])
+    assert not ok
+    assert hs.shape == (3, 3)
+    assert hc.shape == (3, 3)
+    assert ha.shape == (3, 0)
+
+
+def test_robust_acoustic_factor_downweights_outliers():
+    arrival = _arrival()
+    values = _values(
+        **{str(X(0)): SONAR + [60.0, 0.0, 0.0], str(L(0)): CONTACT, str(A(0)): [0.5, -0.3, 0.2]}
+    )
+    plain = acoustic_factor(0, 0, arrival, MODEL)
+    robust = acoustic_factor(0, 0, arrival, MODEL, huber_k=1.345)
+    assert robust.error(values) < 0.1 * plain.error(values)
+
+
+def test_velocimeter_factor():
+    factor = velocimeter_factor(2, 1510.0, 0.02, MODEL, epoch=0)
+    values = _values(**{str(X(2)): [0.0, 0.0, 47.0], str(A(0)): [0.3, 0.1, -0.2]})
+    c = MODEL.profile([0.3, 0.1, -0.2]).speed(47.0)
+    assert_allclose(factor.unwhitenedError(values), [c - 1510.0], rtol=1e-12)
+    _check_jacobians(factor, values, [X(2), A(0)], delta=1e-3)
+    with pytest.raises(ValueError, match="needs an EOF model"):
+        velocimeter_factor(0, 1500.0, 0.02, SspModel.fixed(SUMMER))
+
+
+def test_ins_odometry_is_the_bias_corrected_displacement():
+    sig = linear.odometry_sigmas(1.5, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
+    factor = linear.ins_odometry(4, 1.5, [3.0, -1.0, 0.2], sig)
+    x4, x5, b4 = np.array([10.0, 20.0, 50.0]), np.array([13.3, 18.8, 50.25]), np.array([0.1, -0.2])
+    values = _values(**{str(X(4)): x4, str(X(5)): x5, str(B(4)): b4})
+    resid = (x5 - x4 + np.r_[b4 * 1.5, 0.0]) - [3.0, -1.0, 0.2]
+    assert_allclose(factor.error(values), 0.5 * np.sum((resid / sig) ** 2), rtol=1e-10)
+    _check_jacobians(factor, values, [X(4), X(5), B(4)])
+
+
+def test_linear_priors():
+    values = _values(
+        **{
+            str(X(0)): [5.0, 6.0, 48.0],
+            str(B(0)): [0.02, 0.0],
+            str(B(1)): [0.0, 0.0],
+            str(A(0)): [1.0, 0.0, 0.0],
+            str(A(1)): [1.5, 0.0, 0.0],
+        }
+    )
+    fix = linear.nav_fix(0, 1.0, 2.0, 4.0)
+    assert_allclose(fix.error(values), 0.5 * (16 + 16) / 16.0)
+    depth = linear.depth_measurement(0, 50.0, 0.1)
+    assert_allclose(depth.error(values), 0.5 * 4.0 / 0.01)
+    walk = linear.bias_random_walk(0, 4.0, 0.01)
+    assert_allclose(walk.error(values), 0.5 * 0.02**2 / (0.01**2 * 4.0))
+    prior = linear.eof_prior(0, [4.0, 1.0, 0.25])
+    assert_allclose(prior.error(values), 0.5 * 1.0 / 4.0)
+    rw = linear.eof_random_walk(0, [0.5, 0.5, 0.5])
+    assert_allclose(rw.error(values), 0.5 * 0.25 / 0.25)
+    _check_jacobians(fix, values, [X(0)])
+
+
+def test_odometry_sigmas_grow_with_interval():
+    s1 = linear.odometry_sigmas(1.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
+    s4 = linear.odometry_sigmas(4.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
+    assert np.all(s4 > s1)
+    assert_allclose(s1[2], 0.01)
