@@ -1,0 +1,107 @@
+"""The factor-graph smoother end to end on a small simulated log with a known water column."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from graphslam.backend.dead_reckoning import dead_reckoning
+from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
+from scenarios.config import parse_scenario
+
+TOML = """
+[scenario]
+name = "uniform-summer"
+seed = 5
+[world]
+kind = "uniform"
+depth_m = [0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250]
+speed_mps = [1540, 1539, 1535, 1525, 1515, 1508, 1504, 1502, 1500, 1499, 1499]
+seabed_m = 200.0
+contacts_east_m = [500.0, 800.0]
+contacts_north_m = [-150.0, 80.0]
+[trajectory]
+kind = "straight"
+heading_deg = 90.0
+duration_s = 21.0
+depth_m = 60.0
+[sensors.fls]
+false_alarm_rate_per_ping = 0.0
+[sensors.ins]
+initial_bias_east_mps = 0.05
+initial_bias_north_mps = -0.05
+"""
+# The casts of a uniform world are its true profile: a fixed profile is exact here.
+CONFIG = SmootherConfig(fixed_profile=True, fix_resets_bias=False, initial_bias_sigma_mps=0.2)
+
+
+@pytest.fixture(scope="module")
+def log():
+    return parse_scenario(TOML, source="uniform.toml").simulate()
+
+
+@pytest.fixture(scope="module")
+def online(log):
+    return smooth_online(log, CONFIG)
+
+
+@pytest.fixture(scope="module")
+def batch(log):
+    return smooth_batch(log, CONFIG)
+
+
+def _true_positions(log, est):
+    tr = log.truth.track
+    return np.stack(
+        [
+            np.interp(est.time_s, tr.time_s, getattr(tr, c))
+            for c in ("east_m", "north_m", "depth_m")
+        ],
+        axis=1,
+    )
+
+
+def test_online_and_batch_agree(online, batch):
+    """Same factors both ways: estimates agree far inside their uncertainty."""
+    assert_allclose(online.position_m, batch.position_m, rtol=0, atol=1e-2)
+    assert_allclose(online.contact_m, batch.contact_m, rtol=0, atol=1e-2)
+    assert_allclose(online.bias_mps, batch.bias_mps, rtol=0, atol=1e-3)
+
+
+def test_estimates_are_consistent_with_their_covariance(log, online):
+    err = online.position_m - _true_positions(log, online)
+    d2 = np.einsum("ki,kij,kj->k", err, np.linalg.inv(online.position_cov_m2), err)
+    # Errors are dominated by the one 4 m fix (all pings move together): check
+    # each ping against a 3-dof chi-square bound rather than an average.
+    assert np.all(d2 < 16.3)  # 99.9 % of chi2(3)
+    truth = log.truth.contacts
+    for j, cid in enumerate(online.contact_id):
+        i = int(np.flatnonzero(truth.contact_id == cid)[0])
+        e = online.contact_m[j] - [truth.east_m[i], truth.north_m[i], truth.depth_m[i]]
+        assert e @ np.linalg.solve(online.contact_cov_m2[j], e) < 16.3
+        # The depth of a bottom contact is resolved to about a metre.
+        assert abs(e[2]) < 3.0
+
+
+def test_smoother_knows_its_position_relative_to_the_contacts(log, online):
+    """The fix fixes the gauge; contacts tie the track to the seabed: the error of
+    (sonar - contact) is far below the 4 m fix error (bearing σ 0.3° at ~470 m is
+    2.5 m cross-range per ping, averaged over 15 pings: ~0.7 m 1σ)."""
+    truth = log.truth.contacts
+    true_pos = _true_positions(log, online)
+    i = int(np.flatnonzero(truth.contact_id == online.contact_id[0])[0])
+    rel_est = online.position_m[-1, :2] - online.contact_m[0, :2]
+    rel_true = true_pos[-1, :2] - np.array([truth.east_m[i], truth.north_m[i]])
+    assert np.linalg.norm(rel_est - rel_true) < 2.5
+
+
+def test_no_truth_is_read(log):
+    """The smoother takes the log without truth even when handed one with it."""
+    est = smooth_batch(log, CONFIG)
+    assert est.info["skipped_unlabelled_detections"] == 0
+    assert len(est.contact_id) == 2
+
+
+def test_dead_reckoning_starts_at_the_fix(log):
+    dr = dead_reckoning(log)
+    assert_allclose([dr.east_m[0], dr.north_m[0]], [log.navfix.east_m[0], log.navfix.north_m[0]])
+    assert dr.east_m[-1] > dr.east_m[0] + 40.0  # heading east at 2.5 m/s for 21 s
