@@ -987,6 +987,11 @@ def eigenrays_many(
     t_idx, theta, up, n = _solve(
         med, tg, max_turns=max_turns, points_per_interval=points_per_interval
     )
+    return _table_from_roots(med, tg, t_idx, theta, up, n, derivatives)
+
+
+def _table_from_roots(med, tg, t_idx, theta, up, n, derivatives) -> EigenrayTable:
+    """Evaluate roots (target, |θ|, branch) into an EigenrayTable, dropping any that miss."""
     res = _eval_paired(med, tg, t_idx, theta, up, n, gradients=derivatives)
     # Every returned ray must hit its target: never a wrong one.
     hit = np.abs(res["range"] - tg.r[t_idx]) <= 1e-9 * np.maximum(1.0, tg.r[t_idx])
