@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench demo clean
+.PHONY: run test lint bench demo slow clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -13,8 +13,18 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
+# The main job: simulate the default scenario (the seed's section 4.1), run
+# dead reckoning, online iSAM2 and batch smoothing, write products and metrics.
 run: $(STAMP)
+	$(BIN)/graphslam run --out out/run
+
+# The seed's SSP-mismatch demonstration (section 3.3, Fig. 8).
+demo: $(STAMP)
 	$(BIN)/graphslam demo-mismatch --out out/demo
+
+# Long checks kept out of `make test` (ODE reference scans, about 5 min).
+slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
 
 test: $(STAMP)
 	$(BIN)/ruff check .

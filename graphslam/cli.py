@@ -364,6 +364,51 @@ def _cmd_world_figures(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- estimation -------------------------------------------------------------------
+
+DEFAULT_SCENARIO = "seed-4.1-nav-correction"
+
+
+def _progress(total: int, description: str):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, desc=description, unit="ping", leave=False, disable=not sys.stderr.isatty()
+    )
+
+
+def _estimate_and_report(log, args) -> int:
+    from graphslam.studies.run import run_methods, summary
+
+    methods = [m.strip() for m in args.method.split(",") if m.strip()]
+    result = run_methods(log, methods, args.out, progress_factory=_progress)
+    print(summary(result))
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from graphslam.missionlog import write_log
+    from scenarios.config import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    log = scenario.simulate(seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = write_log(log, out / "mission.nc")
+    print(
+        f"scenario {scenario.name} (seed {log.meta['seed']}): {len(log.pings)} pings, "
+        f"{len(log.detections)} detections; log: {path}"
+    )
+    return _estimate_and_report(log, args)
+
+
+def _cmd_smooth(args: argparse.Namespace) -> int:
+    from graphslam.missionlog import read_log
+
+    log = read_log(args.log, with_truth=args.truth)
+    return _estimate_and_report(log, args)
+
+
 # -- parser and entry point ----------------------------------------------------
 
 
@@ -462,6 +507,35 @@ def _parser() -> argparse.ArgumentParser:
     wfig.add_argument("--out", required=True, metavar="DIR", help="folder for the PNG files")
     wfig.add_argument("--seed", type=int, default=0, metavar="N", help="world seed (default 0)")
     wfig.set_defaults(func=_cmd_world_figures)
+
+    methods_help = "comma-separated: dead-reckoning, isam2, batch (default: all three)"
+    run = sub.add_parser(
+        "run",
+        parents=[verbose],
+        help="simulate a scenario, run the estimators, write products, figures and metrics",
+    )
+    run.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        metavar="SCENARIO",
+        help=f"preset name or TOML file (default {DEFAULT_SCENARIO})",
+    )
+    run.add_argument("--method", default="dead-reckoning,isam2,batch", help=methods_help)
+    run.add_argument("--seed", type=int, default=None, metavar="N")
+    run.add_argument("--out", required=True, metavar="DIR")
+    run.set_defaults(func=_cmd_run)
+
+    smooth = sub.add_parser(
+        "smooth", parents=[verbose], help="run the estimators on a recorded mission log"
+    )
+    smooth.add_argument("log", metavar="LOG", help="mission log (NetCDF-4)")
+    smooth.add_argument("--method", default="dead-reckoning,isam2,batch", help=methods_help)
+    smooth.add_argument("--out", required=True, metavar="DIR")
+    smooth.add_argument(
+        "--truth", action="store_true", help="read the log's truth too and write metrics.json"
+    )
+    smooth.set_defaults(func=_cmd_smooth)
     return parser
 
 

@@ -159,3 +159,24 @@ def test_cli_scenarios_and_simulate(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "unknown key 'colour'" in err[0]
+
+
+def test_cli_run_and_smooth_write_metrics(tmp_path, capsys):
+    path = tmp_path / "tiny.toml"
+    path.write_text(MINIMAL.replace("duration_s = 20.0", "duration_s = 8.0"))
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--method", "dead-reckoning,batch", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "pos RMSE m" in text
+    import json
+
+    doc = json.loads((out / "metrics.json").read_text())
+    assert set(doc["methods"]) == {"dead-reckoning", "batch"}
+    assert doc["methods"]["batch"]["n_pings"] == 6
+    assert (out / "track.png").stat().st_size > 1000
+    # smooth a recorded log: without --truth there are no metrics
+    out2 = tmp_path / "smooth"
+    assert main(["smooth", str(out / "mission.nc"), "--method", "batch", "--out", str(out2)]) == 0
+    assert not (out2 / "metrics.json").exists()
+    assert (out2 / "batch_estimate.npz").exists()
+    assert main(["smooth", str(out / "mission.nc"), "--method", "magic", "--out", str(out2)]) == 2

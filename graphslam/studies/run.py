@@ -1,0 +1,158 @@
+"""Run estimators on one mission log and write their products, figures and metrics.
+
+Orchestration only (layer 6): each method is called on the log without its
+truth, its products are written (estimate arrays, the gridded chart with
+its S-44 orders), the track figure drawn, and — when the log carries truth
+— ``metrics.json`` holds one entry per method under the stable names of
+:func:`graphslam.backend.metrics.metrics`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from graphslam.backend.chart import grid_chart, soundings, write_chart
+from graphslam.backend.estimate import Estimate
+from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
+from graphslam.backend.metrics import dead_reckoning_estimate, metrics, metrics_table
+from graphslam.missionlog import MissionLog
+
+log_ = logging.getLogger(__name__)
+
+
+def _dead_reckoning(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
+    return dead_reckoning_estimate(log.without_truth())
+
+
+def _isam2(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
+    return smooth_online(log, config, progress=progress)
+
+
+def _batch(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
+    return smooth_batch(log, config)
+
+
+METHODS: dict[str, Callable] = {
+    "dead-reckoning": _dead_reckoning,
+    "isam2": _isam2,
+    "batch": _batch,
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunResult:
+    """Where everything went and the metrics per method (empty without truth)."""
+
+    out_dir: Path
+    estimates: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _write_estimate(est: Estimate, path: Path) -> None:
+    arrays = {k: v for k, v in asdict(est).items() if isinstance(v, np.ndarray)}
+    np.savez_compressed(path, **arrays)
+
+
+def run_methods(
+    log: MissionLog,
+    methods: Sequence[str],
+    out_dir,
+    *,
+    config: SmootherConfig | None = None,
+    chart_cell_m: float = 25.0,
+    figures: bool = True,
+    progress_factory=None,
+) -> RunResult:
+    """Run each method on ``log`` and write products under ``out_dir``.
+
+    Parameters
+    ----------
+    log : MissionLog
+        With or without truth; estimators always get it without.
+    methods : sequence of str
+        Names in :data:`METHODS`.
+    out_dir : path
+        Created if needed: ``<method>_estimate.npz``, ``<method>_chart.nc``,
+        ``track.png`` and, with truth, ``metrics.json``.
+    config : SmootherConfig, optional
+    chart_cell_m : float, default 25
+        Chart cell size (m).
+    progress_factory : callable, optional
+        ``progress_factory(total, description)`` returning an object with
+        ``update(n)`` and ``close()`` (a tqdm bar), for the online method.
+    """
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method '{unknown[0]}' (methods: {', '.join(METHODS)})")
+    config = config or SmootherConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result = RunResult(out_dir=out)
+    for name in methods:
+        bar = progress_factory(len(log.pings), name) if progress_factory else None
+        est = METHODS[name](log, config, bar.update if bar else None)
+        if bar:
+            bar.close()
+        result.estimates[name] = est
+        path = out / f"{name}_estimate.npz"
+        _write_estimate(est, path)
+        result.files[f"{name}_estimate"] = str(path)
+        if len(log.fan) and np.isfinite(est.ssp_speed_mps).all():
+            chart = grid_chart(soundings(log.without_truth(), est), cell_m=chart_cell_m)
+            path = write_chart(chart, out / f"{name}_chart.nc")
+            result.files[f"{name}_chart"] = str(path)
+        if log.truth is not None:
+            result.metrics[name] = metrics(log, est)
+    if log.truth is not None:
+        path = out / "metrics.json"
+        doc = {
+            "scenario": str(log.meta.get("scenario", "")),
+            "seed": log.meta.get("seed"),
+            "methods": _json_safe(result.metrics),
+        }
+        path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        result.files["metrics"] = str(path)
+    if figures:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from graphslam.plots.estimate import plot_track
+
+        ax = plot_track(log, result.estimates)
+        path = out / "track.png"
+        ax.figure.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(ax.figure)
+        result.files["track_figure"] = str(path)
+    return result
+
+
+def summary(result: RunResult) -> str:
+    """The metrics table (when there is truth) and where the outputs are."""
+    lines = []
+    if result.metrics:
+        lines.append(metrics_table(result.metrics))
+    lines.append(f"outputs in {result.out_dir}:")
+    lines.extend(f"  {key}: {path}" for key, path in result.files.items())
+    return "\n".join(lines)
