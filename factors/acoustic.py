@@ -100,10 +100,17 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
     k = model.n_coefficients
     zeros = (np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, k)))
     ssp = model.profile(coefficients)
+    speed_jac = model.speed_jacobian()
     sonar = np.asarray(sonar, dtype=float)
     contact = np.asarray(contact, dtype=float)
-    top, bottom = ssp.top_m, ssp.bottom_m
-    if not (top <= sonar[2] <= bottom and top <= contact[2] <= bottom):
+    deepest = max(sonar[2], contact[2])
+    if deepest > ssp.bottom_m:
+        # An estimate below the modelled column (the optimizer's step, not the
+        # sea): continue c(z) at its last value so the factor still pulls it
+        # back; the extra node moves with the last one.
+        ssp = ssp.extended_to(deepest + 1.0)
+        speed_jac = np.vstack([speed_jac, speed_jac[-1:]])
+    if not (ssp.top_m <= sonar[2] and ssp.top_m <= contact[2]):
         return (*zeros, False)
     pred = predict_fls(
         ssp,
@@ -115,6 +122,8 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
         contact_north_m=[contact[1]],
         contact_depth_m=[contact[2]],
         elevation_hint_rad=[arrival.elevation_rad],
+        two_way_time_hint_s=[arrival.two_way_time_s],
+        hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
         bottom_depth_m=max(contact[2], sonar[2]),
     )
     if not np.isfinite(pred.two_way_time_s[0]):
@@ -126,7 +135,7 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
             wrap_angle(pred.bearing_rad[0] - arrival.bearing_rad),
         ]
     )
-    h_coeff = pred.d_speed[0] @ model.speed_jacobian()
+    h_coeff = pred.d_speed[0] @ speed_jac
     return err, pred.d_sonar[0].copy(), pred.d_contact[0].copy(), h_coeff, True
 
 

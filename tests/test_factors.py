@@ -210,3 +210,48 @@ def test_odometry_sigmas_grow_with_interval():
     s4 = linear.odometry_sigmas(4.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
     assert np.all(s4 > s1)
     assert_allclose(s1[2], 0.01)
+
+
+def test_acoustic_factor_stays_active_below_the_modelled_column():
+    """An iterate that puts the contact below the EOF grid still gets a prediction
+    (c(z) continued at its last value), so the optimizer can pull it back."""
+    arrival = _arrival()
+    deep = CONTACT + [0.0, 0.0, 60.0]  # 265 m: the basis ends at 250 m
+    err, hs, hc, ha, ok = acoustic_error(arrival, MODEL, SONAR, deep, COEFF)
+    assert ok
+    assert ha.shape == (3, 3)
+    factor = acoustic_factor(0, 0, arrival, MODEL)
+    values = _values(**{str(X(0)): SONAR, str(L(0)): deep, str(A(0)): COEFF})
+    _check_jacobians(factor, values, [X(0), L(0), A(0)], delta=1e-2)
+
+
+def test_multipath_branch_is_chosen_by_time_and_elevation():
+    """Two eigenrays can be close in elevation but apart in time: the joint (τ, θ)
+    distance picks the one the sonar measured."""
+    from graphslam.acoustics.measurement import predict_fls
+
+    kw = dict(
+        sonar_east_m=0.0,
+        sonar_north_m=0.0,
+        sonar_depth_m=60.0,
+        heading_rad=0.0,
+        contact_east_m=[0.0],
+        contact_north_m=[1852.0],
+        contact_depth_m=[207.6],
+        bottom_depth_m=207.6,
+    )
+    rays = predict_fls(SUMMER, **kw)
+    assert rays.n_eigenrays[0] == 3
+    # Measured: the 5.58 deg arrival's time, with an elevation between 0 and 5.58 deg
+    # that is nearer the 0.0056 deg ray.
+    tau = 2 * 1.237263
+    by_angle = predict_fls(SUMMER, **kw, elevation_hint_rad=[np.radians(2.5)])
+    joint = predict_fls(
+        SUMMER,
+        **kw,
+        elevation_hint_rad=[np.radians(2.5)],
+        two_way_time_hint_s=[tau],
+        hint_sigmas=(1e-5, 0.05),
+    )
+    assert_allclose(np.degrees(by_angle.elevation_rad[0]), 0.0056, atol=1e-3)
+    assert_allclose(np.degrees(joint.elevation_rad[0]), 5.58, atol=1e-2)

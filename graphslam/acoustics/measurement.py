@@ -84,6 +84,8 @@ def predict_fls(
     contact_north_m,
     contact_depth_m,
     elevation_hint_rad=None,
+    two_way_time_hint_s=None,
+    hint_sigmas=(1e-3, 1e-2),
     branch=None,
     bottom_depth_m: float | None = None,
 ) -> FlsPrediction:
@@ -101,6 +103,11 @@ def predict_fls(
         Choose, per contact, the eigenray whose launch elevation is nearest
         to this (the measured elevation: the factor predicts the arrival on
         the measurement's branch). Default: the first arrival.
+    two_way_time_hint_s : array_like, shape (K,), optional
+        With the elevation hint: choose the eigenray nearest to the measured
+        (τ, θ) in the metric of ``hint_sigmas`` = (σ_τ s, σ_θ rad). Two
+        multipath arrivals can be close in elevation yet several σ apart in
+        time; the joint distance picks the arrival the sonar measured.
     branch : array_like of str, shape (K,), optional
         Force a branch label per contact ("" = no preference); used before
         the hint. A contact without that branch gets NaN.
@@ -143,20 +150,26 @@ def predict_fls(
         else np.broadcast_to(np.asarray(elevation_hint_rad, dtype=float), (k,))
     )
     want = None if branch is None else np.broadcast_to(np.asarray(branch, dtype=object), (k,))
+    t_hint = (
+        None
+        if two_way_time_hint_s is None or hint is None
+        else np.broadcast_to(np.asarray(two_way_time_hint_s, dtype=float), (k,))
+    )
+    s_tau, s_theta = (float(v) for v in hint_sigmas)
+
+    def distance(row, t):
+        d = ((table.launch_elevation_rad[row] - hint[t]) / s_theta) ** 2
+        if t_hint is not None and np.isfinite(t_hint[t]):
+            d += ((2.0 * table.travel_time_s[row] - t_hint[t]) / s_tau) ** 2
+        return d
+
     for row in range(len(table)):
         t = table.target_index[row]
         if want is not None and want[t] and labels[row] != want[t]:
             continue
         if pick[t] < 0:
             pick[t] = row
-        elif (
-            hint is not None
-            and np.isfinite(hint[t])
-            and (
-                abs(table.launch_elevation_rad[row] - hint[t])
-                < abs(table.launch_elevation_rad[pick[t]] - hint[t])
-            )
-        ):
+        elif hint is not None and np.isfinite(hint[t]) and distance(row, t) < distance(pick[t], t):
             pick[t] = row
     ok = pick >= 0
     rows = np.where(ok, pick, 0)
