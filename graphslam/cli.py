@@ -508,7 +508,10 @@ def _parser() -> argparse.ArgumentParser:
     wfig.add_argument("--seed", type=int, default=0, metavar="N", help="world seed (default 0)")
     wfig.set_defaults(func=_cmd_world_figures)
 
-    methods_help = "comma-separated: dead-reckoning, isam2, batch (default: all three)"
+    methods_help = (
+        "comma-separated: dead-reckoning, isam2, fixed-lag, batch "
+        "(default: dead-reckoning,isam2,batch)"
+    )
     run = sub.add_parser(
         "run",
         parents=[verbose],

@@ -105,3 +105,17 @@ def test_dead_reckoning_starts_at_the_fix(log):
     dr = dead_reckoning(log)
     assert_allclose([dr.east_m[0], dr.north_m[0]], [log.navfix.east_m[0], log.navfix.north_m[0]])
     assert dr.east_m[-1] > dr.east_m[0] + 40.0  # heading east at 2.5 m/s for 21 s
+
+
+def test_fixed_lag_stays_close_to_full_isam2(log, online):
+    """Marginalizing poses older than 6 s: poses that left the window keep the estimate
+    they had then (within a fraction of their 4 m σ of the full smoother's), contacts
+    stay in the window and agree closely."""
+    import dataclasses
+
+    lagged = smooth_online(log, dataclasses.replace(CONFIG, fixed_lag_s=6.0))
+    assert lagged.method == "fixed-lag"
+    sig = np.sqrt(online.position_cov_m2[:, 0, 0])
+    assert np.all(np.abs(lagged.position_m - online.position_m)[:, 0] < 0.5 * sig)
+    assert_allclose(lagged.contact_m, online.contact_m, rtol=0, atol=0.5)
+    assert np.all(np.isfinite(lagged.position_cov_m2))

@@ -100,8 +100,16 @@ class Soundings:
     def __post_init__(self) -> None:
         n = np.asarray(self.fan_index).size
         for name in (
-            "fan_index", "ping_index", "east_m", "north_m", "depth_m", "range_m",
-            "cov_m2", "cov_position_m2", "cov_measurement_m2", "cov_ssp_m2",
+            "fan_index",
+            "ping_index",
+            "east_m",
+            "north_m",
+            "depth_m",
+            "range_m",
+            "cov_m2",
+            "cov_position_m2",
+            "cov_measurement_m2",
+            "cov_ssp_m2",
         ):
             dtype = int if name in ("fan_index", "ping_index") else float
             arr = np.array(getattr(self, name), dtype=dtype)
@@ -159,8 +167,7 @@ def _epoch_profiles(estimate: Estimate, epoch: int, floor_m: float):
     finite = np.isfinite(speed)
     if finite.sum() < 2:
         raise ValueError(
-            f"chart: estimate.ssp_speed_mps[{epoch}] has {int(finite.sum())} finite nodes, "
-            f"needs 2"
+            f"chart: estimate.ssp_speed_mps[{epoch}] has {int(finite.sum())} finite nodes, needs 2"
         )
     where = f"{estimate.method} SSP epoch {epoch}"
     ssp = SoundSpeedProfile(
@@ -792,8 +799,12 @@ def chart_error_summary(
     if h.size == 0:
         nan = float("nan")
         out.update(
-            chart_horizontal_rms_m=nan, chart_horizontal_p95_m=nan, chart_vertical_rms_m=nan,
-            chart_vertical_p95_m=nan, chart_vertical_bias_m=nan, chart_vertical_nees=nan,
+            chart_horizontal_rms_m=nan,
+            chart_horizontal_p95_m=nan,
+            chart_vertical_rms_m=nan,
+            chart_vertical_p95_m=nan,
+            chart_vertical_bias_m=nan,
+            chart_vertical_nees=nan,
         )
         for o in orders:
             out[f"chart_fraction_within_tvu_{o}"] = nan

@@ -81,6 +81,12 @@ class SmootherConfig:
         A weak prior (1σ, m) on each new contact around its first inversion
         [300]: it keeps the system determinate while a contact's factors are
         inactive (no eigenray at the current estimate).
+    fixed_lag_s : float or None
+        Online only: keep poses and biases of the last ``fixed_lag_s``
+        seconds in the smoother and marginalize older ones
+        (``IncrementalFixedLagSmoother``) for bounded latency on long
+        missions; contacts and the SSP epoch stay while they are observed
+        [None: full iSAM2].
     marginals : bool
         Compute marginal covariances of every variable [True].
     """
@@ -101,6 +107,7 @@ class SmootherConfig:
     marginals: bool = True
     optimizer: str = "dogleg"
     contact_prior_sigma_m: float = 300.0
+    fixed_lag_s: float | None = None
 
 
 def _sensor(log: MissionLog, sensor: str, key: str, default: float) -> float:
@@ -285,8 +292,7 @@ class GraphBuilder:
                 if guess is None:
                     continue
                 values.insert(L(cid), guess)
-                graph.add(linear.contact_prior(cid, guess,
-                                               np.full(3, cfg.contact_prior_sigma_m)))
+                graph.add(linear.contact_prior(cid, guess, np.full(3, cfg.contact_prior_sigma_m)))
                 self.contacts_seen[cid] = k
             graph.add(
                 acoustic_factor(
@@ -317,7 +323,7 @@ class GraphBuilder:
         )
 
 
-def _isam(config: SmootherConfig) -> gtsam.ISAM2:
+def _isam_params(config: SmootherConfig) -> gtsam.ISAM2Params:
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(config.relinearize_threshold)
     params.relinearizeSkip = 1
@@ -327,7 +333,13 @@ def _isam(config: SmootherConfig) -> gtsam.ISAM2:
         # turning point nears a node, and a full Gauss-Newton step can throw
         # a contact out of the water column.
         params.setOptimizationParams(gtsam.ISAM2DoglegParams())
-    return gtsam.ISAM2(params)
+    if config.fixed_lag_s is not None:
+        params.findUnusedFactorSlots = True
+    return params
+
+
+def _isam(config: SmootherConfig) -> gtsam.ISAM2:
+    return gtsam.ISAM2(_isam_params(config))
 
 
 def _products(
@@ -405,10 +417,7 @@ def _marginal_fn(solver, enabled: bool):
         return None
 
     def marginal(key, dim):
-        try:
-            return np.asarray(solver.marginalCovariance(key))
-        except RuntimeError:
-            return np.full((dim, dim), np.nan)
+        return _safe_marginal(solver, key, dim)
 
     return marginal
 
@@ -416,35 +425,80 @@ def _marginal_fn(solver, enabled: bool):
 def smooth_online(
     log: MissionLog, config: SmootherConfig | None = None, *, progress=None
 ) -> Estimate:
-    """iSAM2 with one update per ping; latency per ping is measured.
+    """iSAM2 with one update per ping (or its fixed-lag form); latency per ping is measured.
 
     ``progress`` is an optional callable (e.g. a tqdm bar's ``update``)
-    called with 1 after each ping.
+    called with 1 after each ping. With ``config.fixed_lag_s`` each pose's
+    products are those it had when it left the window (its estimate and
+    marginal covariance then).
     """
     config = config or SmootherConfig()
     log = log.without_truth()
     builder = GraphBuilder(log, config)
-    isam = _isam(config)
+    lag = config.fixed_lag_s
+    if lag is None:
+        solver = _isam(config)
+        isam = solver
+    else:
+        solver = gtsam.IncrementalFixedLagSmoother(float(lag), _isam_params(config))
+        isam = solver.getISAM2()
     # Keep a handle on the linearization point for the solver's life: with it
     # every Python factor callback sees the internal Values instead of a copy.
     lin_point = isam.getLinearizationPoint()  # noqa: F841 (held on purpose)
     current = gtsam.Values()
+    frozen = gtsam.Values()  # fixed-lag: estimates of keys that left the window
+    frozen_cov: dict[int, np.ndarray] = {}
     latency = np.full(len(log.pings), np.nan)
     t_start = time.perf_counter()
+    times = log.pings.time_s
     for k in range(len(log.pings)):
         t0 = time.perf_counter()
         graph, values = builder.ping(k, current.atVector)
-        isam.update(graph, values)
-        current = isam.calculateEstimate()
+        if lag is None:
+            solver.update(graph, values)
+        else:
+            # Poses older than the lag leave at this update: keep their products.
+            for i in range(k):
+                if times[i] < times[k] - lag and not frozen.exists(X(i)):
+                    for key, dim in ((X(i), 3), (B(i), 2)):
+                        frozen.insert(key, current.atVector(key))
+                        if config.marginals:
+                            frozen_cov[key] = _safe_marginal(solver, key, dim)
+            stamps = {int(key): float(times[k]) for key in values.keys()}
+            stamps.update(
+                {int(key): float(times[k]) for key in graph.keyVector() if not frozen.exists(key)}
+            )
+            solver.update(graph, values, stamps)
+        current = solver.calculateEstimate()
         latency[k] = time.perf_counter() - t0
         if progress is not None:
             progress(1)
     run_time = time.perf_counter() - t_start
+    if lag is not None:
+        merged = gtsam.Values(frozen)
+        for key in current.keys():
+            if not merged.exists(key):
+                merged.insert(key, current.atVector(key))
+        current = merged
+    marginal = _marginal_fn(solver, config.marginals)
+    if lag is not None and marginal is not None:
+        live = marginal
+
+        def marginal(key, dim):
+            return frozen_cov[key] if key in frozen_cov else live(key, dim)
+
     est = _products(
-        builder, current, _marginal_fn(isam, config.marginals), "isam2", latency, run_time
+        builder, current, marginal, "isam2" if lag is None else "fixed-lag", latency, run_time
     )
     del lin_point
     return est
+
+
+def _safe_marginal(solver, key, dim) -> np.ndarray:
+    try:
+        return np.asarray(solver.marginalCovariance(key))
+    except RuntimeError:
+        return np.full((dim, dim), np.nan)
 
 
 def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estimate:

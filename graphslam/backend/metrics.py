@@ -186,8 +186,11 @@ def metrics(log_with_truth: MissionLog, estimate: Estimate, *, chart: bool = Fal
     t = estimate.time_s
     tr = truth.track
     true_pos = np.stack(
-        [np.interp(t, tr.time_s, tr.east_m), np.interp(t, tr.time_s, tr.north_m),
-         np.interp(t, tr.time_s, tr.depth_m)],
+        [
+            np.interp(t, tr.time_s, tr.east_m),
+            np.interp(t, tr.time_s, tr.north_m),
+            np.interp(t, tr.time_s, tr.depth_m),
+        ],
         axis=-1,
     )
     err = estimate.position_m - true_pos
@@ -388,8 +391,11 @@ def truth_estimate(
     tr = truth.track
     k = t.size
     pos = np.stack(
-        [np.interp(t, tr.time_s, tr.east_m), np.interp(t, tr.time_s, tr.north_m),
-         np.interp(t, tr.time_s, tr.depth_m)],
+        [
+            np.interp(t, tr.time_s, tr.east_m),
+            np.interp(t, tr.time_s, tr.north_m),
+            np.interp(t, tr.time_s, tr.depth_m),
+        ],
         axis=-1,
     )
     bias = np.stack(

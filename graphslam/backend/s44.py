@@ -87,11 +87,17 @@ ORDERS: dict[str, SurveyOrder] = {
     o.name: o
     for o in (
         SurveyOrder(
-            name="exclusive", tvu_a_m=0.15, tvu_b=0.0075, thu_constant_m=1.0,
+            name="exclusive",
+            tvu_a_m=0.15,
+            tvu_b=0.0075,
+            thu_constant_m=1.0,
             thu_fraction_of_depth=0.0,
         ),
         SurveyOrder(
-            name="special", tvu_a_m=0.25, tvu_b=0.0075, thu_constant_m=2.0,
+            name="special",
+            tvu_a_m=0.25,
+            tvu_b=0.0075,
+            thu_constant_m=2.0,
             thu_fraction_of_depth=0.0,
         ),
         SurveyOrder(
@@ -104,8 +110,12 @@ ORDERS: dict[str, SurveyOrder] = {
             name="2", tvu_a_m=1.0, tvu_b=0.023, thu_constant_m=20.0, thu_fraction_of_depth=0.10
         ),
         SurveyOrder(
-            name="2-ed4", tvu_a_m=1.0, tvu_b=0.023, thu_constant_m=20.0,
-            thu_fraction_of_depth=0.05, edition=4,
+            name="2-ed4",
+            tvu_a_m=1.0,
+            tvu_b=0.023,
+            thu_constant_m=20.0,
+            thu_fraction_of_depth=0.05,
+            edition=4,
         ),
     )
 }

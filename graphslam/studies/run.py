@@ -13,7 +13,7 @@ import json
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +39,16 @@ def _batch(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
     return smooth_batch(log, config)
 
 
+def _fixed_lag(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
+    lag = config.fixed_lag_s if config.fixed_lag_s is not None else FIXED_LAG_S
+    return smooth_online(log, replace(config, fixed_lag_s=lag), progress=progress)
+
+
+FIXED_LAG_S = 60.0  # default window of the "fixed-lag" method (s)
 METHODS: dict[str, Callable] = {
     "dead-reckoning": _dead_reckoning,
     "isam2": _isam2,
+    "fixed-lag": _fixed_lag,
     "batch": _batch,
 }
 
