@@ -448,6 +448,7 @@ def smooth_online(
     current = gtsam.Values()
     frozen = gtsam.Values()  # fixed-lag: estimates of keys that left the window
     frozen_cov: dict[int, np.ndarray] = {}
+    last_seen: dict[int, float] = {}
     latency = np.full(len(log.pings), np.nan)
     t_start = time.perf_counter()
     times = log.pings.time_s
@@ -457,18 +458,20 @@ def smooth_online(
         if lag is None:
             solver.update(graph, values)
         else:
-            # Poses older than the lag leave at this update: keep their products.
-            for i in range(k):
-                if times[i] < times[k] - lag and not frozen.exists(X(i)):
-                    for key, dim in ((X(i), 3), (B(i), 2)):
-                        frozen.insert(key, current.atVector(key))
-                        if config.marginals:
-                            frozen_cov[key] = _safe_marginal(solver, key, dim)
-            stamps = {int(key): float(times[k]) for key in values.keys()}
-            stamps.update(
-                {int(key): float(times[k]) for key in graph.keyVector() if not frozen.exists(key)}
+            stamp = float(times[k])
+            new_stamps = {int(key): stamp for key in values.keys()}
+            new_stamps.update(
+                {int(key): stamp for key in graph.keyVector() if not frozen.exists(key)}
             )
-            solver.update(graph, values, stamps)
+            last_seen.update(new_stamps)
+            # Variables older than the lag leave at this update: keep their products.
+            for key, seen in list(last_seen.items()):
+                if seen < stamp - lag:
+                    frozen.insert(key, current.atVector(key))
+                    if config.marginals:
+                        frozen_cov[key] = _safe_marginal(solver, key, current.atVector(key).size)
+                    del last_seen[key]
+            solver.update(graph, values, new_stamps)
         current = solver.calculateEstimate()
         latency[k] = time.perf_counter() - t0
         if progress is not None:
