@@ -101,7 +101,7 @@ def _eigenray_records(rays, source: str) -> list[dict]:
 
 def _cmd_eigenray(args: argparse.Namespace) -> int:
     from graphslam.acoustics.casts import read_cast
-    from graphslam.acoustics.eigenrays import eigenrays
+    from graphslam.acoustics.eigenray import eigenrays
 
     if not (math.isfinite(args.range) and args.range > 0.0):
         raise ValueError(f"--range {args.range} m must be a finite, positive horizontal range")

@@ -5,7 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import SoundSpeedProfile
-from graphslam.acoustics.eigenrays import eigenrays, eigenrays_many
+from graphslam.acoustics.eigenray import eigenrays, eigenrays_many
 from graphslam.acoustics.raytrace import invert
 
 SUMMER = SoundSpeedProfile(

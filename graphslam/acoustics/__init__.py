@@ -4,7 +4,7 @@ numpy, scipy and gsw only: no gtsam and no plotting at this layer.
 """
 
 from graphslam.acoustics.casts import Cast, read_cast
-from graphslam.acoustics.eigenrays import Eigenray, EigenrayTable, eigenrays, eigenrays_many
+from graphslam.acoustics.eigenray import Eigenray, EigenrayTable, eigenrays, eigenrays_many
 from graphslam.acoustics.eof import EOFBasis, build_eof_basis
 from graphslam.acoustics.raytrace import (
     RayPath,

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graphslam.acoustics.eigenrays import eigenrays_many
+from graphslam.acoustics.eigenray import eigenrays_many
 from graphslam.acoustics.ssp import SoundSpeedProfile
 
 

@@ -10,7 +10,7 @@ form without the division by g (see DESIGN.md, Acoustics).
 
 This module traces *launched* rays: to a travel time (the sonar inversion),
 to a range, to a depth, or sampled along its path for plots. Solving for the
-rays that join two points is :mod:`graphslam.acoustics.eigenrays`.
+rays that join two points is :mod:`graphslam.acoustics.eigenray`.
 
 Conventions: depth z positive down, elevation θ positive UP, one-way times,
 vectorized over rays (inputs broadcast to a common 1-D shape). A ray that

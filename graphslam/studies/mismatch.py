@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graphslam.acoustics.eigenrays import Eigenray, eigenrays
+from graphslam.acoustics.eigenray import Eigenray, eigenrays
 from graphslam.acoustics.raytrace import invert, trace_to_range
 from graphslam.acoustics.ssp import SoundSpeedProfile
 from scenarios.regions import region
