@@ -119,3 +119,26 @@ def test_fixed_lag_stays_close_to_full_isam2(log, online):
     assert np.all(np.abs(lagged.position_m - online.position_m)[:, 0] < 0.5 * sig)
     assert_allclose(lagged.contact_m, online.contact_m, rtol=0, atol=0.5)
     assert np.all(np.isfinite(lagged.position_cov_m2))
+
+
+def test_data_association_without_track_ids():
+    """No track ids and 0.5 false alarms per ping: gating associates the detections,
+    repeated hits start exactly the two real contacts, false alarms die as tentatives."""
+    text = TOML.replace(
+        "false_alarm_rate_per_ping = 0.0",
+        "false_alarm_rate_per_ping = 0.5\nreports_track_ids = false",
+    )
+    log = parse_scenario(text, source="unlabelled.toml").simulate()
+    assert np.all(log.detections.detection_id == -1)
+    n_false = int(np.sum(log.truth.association.contact_id < 0))
+    assert n_false > 0
+    est = smooth_batch(log, CONFIG)
+    assert est.info["contacts_started_by_association"] == 2
+    assert len(est.contact_id) == 2
+    truth = log.truth.contacts
+    true_xy = np.column_stack([truth.east_m, truth.north_m])
+    for pos in est.contact_m:
+        # Within the 4 m fix error plus a few metres of the nearest true contact.
+        assert np.min(np.linalg.norm(true_xy - pos[:2], axis=1)) < 10.0
+    real = len(log.detections) - n_false
+    assert est.info["associated_detections"] + 2 * 2 >= real - 2

@@ -7,10 +7,13 @@ logged velocity integrated between the two ping times, corrected by B), the
 bias random walk, the depth sensor, the velocimeter, any NAV fix taken at
 that ping (with a tight prior β = 0 when fixes reset the INS, as in the
 seed), and one ray-traced acoustic factor per FLS detection. Contacts are
-identified by the sonar's track ids (``detection_id``); detections without
-an id are left to data association (not handled here: they are counted
-and skipped). A new contact is initialized by inverting its first return
-through the current SSP estimate. The EOF basis comes from the log's
+identified by the sonar's track ids (``detection_id``) when it has them;
+detections without an id (and false alarms) go through data association:
+gating on the innovation distance to the known contacts, and new contacts
+confirmed by repeated hits at one place (see ``GraphBuilder._associate``).
+A new contact is initialized by inverting its return through the current
+SSP estimate, with a weak prior, and Huber kernels limit what an outlier
+can pull. The EOF basis comes from the log's
 historical casts of the region the mission is in; the coefficients start
 at their prior (zero: the regional mean profile).
 
@@ -33,12 +36,15 @@ from factors import linear
 from factors.acoustic import FactorStats, FlsArrival, SspModel, acoustic_factor, velocimeter_factor
 from factors.keys import A, B, L, X
 from graphslam.acoustics import build_eof_basis
+from graphslam.acoustics.measurement import predict_fls, wrap_angle
 from graphslam.acoustics.raytrace import invert
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.estimate import Estimate
 from graphslam.missionlog import MissionLog
 
 log_ = logging.getLogger(__name__)
+
+NEW_CONTACT_ID = 1_000_000  # ids of contacts started by data association
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,6 +93,14 @@ class SmootherConfig:
         (``IncrementalFixedLagSmoother``) for bounded latency on long
         missions; contacts and the SSP epoch stay while they are observed
         [None: full iSAM2].
+    associate : bool
+        Associate detections without a track id to contacts (gating) and
+        start new contacts from repeated unassociated detections [True];
+        False: skip them.
+    association_sigma_m, tentative_radius_m, confirm_hits, confirm_window_pings
+        Gate spread of a contact's position (m) [15]; how close (m) two
+        inversions must fall to be one tentative contact [40]; detections that
+        confirm it [2] within this many pings [3].
     marginals : bool
         Compute marginal covariances of every variable [True].
     """
@@ -108,6 +122,11 @@ class SmootherConfig:
     optimizer: str = "dogleg"
     contact_prior_sigma_m: float = 300.0
     fixed_lag_s: float | None = None
+    associate: bool = True
+    association_sigma_m: float = 15.0
+    tentative_radius_m: float = 40.0
+    confirm_hits: int = 2
+    confirm_window_pings: int = 3
 
 
 def _sensor(log: MissionLog, sensor: str, key: str, default: float) -> float:
@@ -178,6 +197,9 @@ class GraphBuilder:
         self.heading = np.unwrap(log.ins.heading_rad)
         self.contacts_seen: dict[int, int] = {}
         self.skipped_unlabelled = 0
+        self.associated = 0
+        self.n_new_contacts = 0
+        self.tentative: list[dict] = []
         self._det_rows = np.split(
             np.arange(len(log.detections)),
             np.searchsorted(log.detections.ping_index, np.arange(1, len(log.pings))),
@@ -273,11 +295,9 @@ class GraphBuilder:
         heading = self.heading_at(t)
         sonar_guess = values.atVector(X(k))
         det = log.detections
+        unlabelled = []
         for row in self._det_rows[k]:
             cid = int(det.detection_id[row])
-            if cid < 0:
-                self.skipped_unlabelled += 1
-                continue
             arrival = FlsArrival(
                 two_way_time_s=float(det.two_way_time_s[row]),
                 elevation_rad=float(det.elevation_rad[row]),
@@ -287,19 +307,136 @@ class GraphBuilder:
                 sigma_bearing_rad=float(det.sigma_bearing_rad[row]),
                 heading_rad=heading,
             )
-            if cid not in self.contacts_seen:
-                guess = self._initial_contact(arrival, sonar_guess, estimate_of, epoch, values)
-                if guess is None:
-                    continue
-                values.insert(L(cid), guess)
-                graph.add(linear.contact_prior(cid, guess, np.full(3, cfg.contact_prior_sigma_m)))
-                self.contacts_seen[cid] = k
-            graph.add(
-                acoustic_factor(
-                    k, cid, arrival, self.model, epoch=epoch, huber_k=cfg.huber_k, stats=self.stats
-                )
-            )
+            if cid < 0:
+                unlabelled.append(arrival)
+                continue
+            self._add_observation(graph, values, k, cid, arrival, sonar_guess, estimate_of, epoch)
+        if unlabelled and cfg.associate:
+            self._associate(graph, values, k, unlabelled, sonar_guess, estimate_of, epoch)
+        else:
+            self.skipped_unlabelled += len(unlabelled)
         return graph, values
+
+    def _add_observation(
+        self, graph, values, k, cid, arrival, sonar_guess, estimate_of, epoch, guess=None
+    ) -> bool:
+        cfg = self.config
+        if cid not in self.contacts_seen:
+            if guess is None:
+                guess = self._initial_contact(arrival, sonar_guess, estimate_of, epoch, values)
+            if guess is None:
+                return False
+            values.insert(L(cid), guess)
+            graph.add(linear.contact_prior(cid, guess, np.full(3, cfg.contact_prior_sigma_m)))
+            self.contacts_seen[cid] = k
+        graph.add(
+            acoustic_factor(
+                k, cid, arrival, self.model, epoch=epoch, huber_k=cfg.huber_k, stats=self.stats
+            )
+        )
+        return True
+
+    def _contact_estimate(self, cid, values, estimate_of):
+        key = L(cid)
+        return values.atVector(key) if values.exists(key) else estimate_of(key)
+
+    def _associate(self, graph, values, k, arrivals, sonar_guess, estimate_of, epoch):
+        """Gate unlabelled detections to contacts; confirm new ones on a second hit.
+
+        A detection joins the known contact with the smallest innovation
+        distance d² = νᵀ S⁻¹ ν, S = R + H_L (σ_a² I) H_Lᵀ (σ_a =
+        ``association_sigma_m``), if d² is inside the 99 % χ²(3) gate.
+        Otherwise its inversion starts (or extends) a tentative contact; one
+        with ``confirm_hits`` detections within ``confirm_window_pings``
+        becomes a contact (id from ``NEW_CONTACT_ID``) with all its stored
+        detections as factors. False alarms rarely repeat at one place, so
+        they die as tentatives.
+        """
+        cfg = self.config
+        gate = 11.345  # chi2(3) 99 %
+        ssp = self._current_profile(epoch, values, estimate_of)
+        known = sorted(self.contacts_seen)
+        for arrival in arrivals:
+            best, best_d2 = None, gate
+            if known:
+                pos = np.array([self._contact_estimate(c, values, estimate_of) for c in known])
+                pred = predict_fls(
+                    ssp,
+                    sonar_east_m=sonar_guess[0],
+                    sonar_north_m=sonar_guess[1],
+                    sonar_depth_m=float(np.clip(sonar_guess[2], ssp.top_m, ssp.bottom_m)),
+                    heading_rad=arrival.heading_rad,
+                    contact_east_m=pos[:, 0],
+                    contact_north_m=pos[:, 1],
+                    contact_depth_m=np.clip(pos[:, 2], ssp.top_m, ssp.bottom_m),
+                    elevation_hint_rad=np.full(len(known), arrival.elevation_rad),
+                    two_way_time_hint_s=np.full(len(known), arrival.two_way_time_s),
+                    hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
+                    bottom_depth_m=float(np.clip(pos[:, 2].max(), ssp.top_m, ssp.bottom_m)),
+                )
+                meas = np.array(
+                    [arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad]
+                )
+                r_cov = np.diag(arrival.noise_sigmas() ** 2)
+                for i, cid in enumerate(known):
+                    h = pred.measurement()[i]
+                    if not np.all(np.isfinite(h)):
+                        continue
+                    nu = h - meas
+                    nu[2] = wrap_angle(nu[2])
+                    hl = pred.d_contact[i]
+                    cov = r_cov + cfg.association_sigma_m**2 * hl @ hl.T
+                    d2 = float(nu @ np.linalg.solve(cov, nu))
+                    if d2 < best_d2:
+                        best, best_d2 = cid, d2
+            if best is not None:
+                self._add_observation(
+                    graph, values, k, best, arrival, sonar_guess, estimate_of, epoch
+                )
+                self.associated += 1
+                continue
+            point = self._initial_contact(arrival, sonar_guess, estimate_of, epoch, values)
+            if point is None:
+                self.skipped_unlabelled += 1
+                continue
+            self._tentative_hit(graph, values, k, arrival, point, sonar_guess, estimate_of, epoch)
+
+    def _tentative_hit(self, graph, values, k, arrival, point, sonar_guess, estimate_of, epoch):
+        cfg = self.config
+        # Forget tentatives that went stale.
+        self.tentative = [
+            t for t in self.tentative if k - t["last_ping"] <= cfg.confirm_window_pings
+        ]
+        for t in self.tentative:
+            if np.linalg.norm(t["point"][:2] - point[:2]) < cfg.tentative_radius_m:
+                t["hits"].append((k, arrival))
+                t["point"] = 0.5 * (t["point"] + point)
+                t["last_ping"] = k
+                if len(t["hits"]) >= cfg.confirm_hits:
+                    cid = NEW_CONTACT_ID + self.n_new_contacts
+                    self.n_new_contacts += 1
+                    for kk, arr in t["hits"]:
+                        self._add_observation(
+                            graph,
+                            values,
+                            kk,
+                            cid,
+                            arr,
+                            sonar_guess,
+                            estimate_of,
+                            epoch,
+                            guess=t["point"],
+                        )
+                    self.tentative.remove(t)
+                return
+        self.tentative.append({"point": point, "hits": [(k, arrival)], "last_ping": k})
+
+    def _current_profile(self, epoch, values, estimate_of):
+        if not self.model.n_coefficients:
+            return self.model.profile()
+        key = A(epoch)
+        coeff = values.atVector(key) if values.exists(key) else estimate_of(key)
+        return self.model.profile(coeff)
 
     def _initial_contact(self, arrival, sonar, estimate_of, epoch, new_values):
         if self.model.n_coefficients:
@@ -408,6 +545,9 @@ def _products(
             "acoustic_evaluations": builder.stats.evaluations,
             "acoustic_inactive": builder.stats.inactive,
             "skipped_unlabelled_detections": builder.skipped_unlabelled,
+            "associated_detections": builder.associated,
+            "contacts_started_by_association": builder.n_new_contacts,
+            "tentative_contacts_left": len(builder.tentative),
         },
     )
 
