@@ -142,3 +142,18 @@ def test_data_association_without_track_ids():
         assert np.min(np.linalg.norm(true_xy - pos[:2], axis=1)) < 10.0
     real = len(log.detections) - n_false
     assert est.info["associated_detections"] + 2 * 2 >= real - 2
+
+
+def test_metrics_match_association_contacts_by_position():
+    from graphslam.backend.metrics import metrics
+
+    text = TOML.replace(
+        "false_alarm_rate_per_ping = 0.0",
+        "false_alarm_rate_per_ping = 0.5\nreports_track_ids = false",
+    )
+    log = parse_scenario(text, source="unlabelled.toml").simulate()
+    m = metrics(log, smooth_batch(log, CONFIG))
+    assert m["contact_n_matched_by_position"] == 2
+    assert m["contact_n_unmatched"] == 0
+    assert m["contact_n_missed"] == 0
+    assert m["contact_horizontal_rmse_m"] < 10.0

@@ -62,9 +62,16 @@ def test_truth_estimate_gives_zero_errors(log):
     m = metrics(log, truth_estimate(log), chart=True)
     assert m["n_pings"] == len(log.pings) == 101
     for name in (
-        "position_rmse_m", "position_horizontal_rmse_m", "position_depth_rmse_m",
-        "position_final_error_m", "bias_rmse_mps", "bias_final_error_mps",
-        "contact_horizontal_rmse_m", "contact_depth_rmse_m", "ssp_rms_mps", "ssp_max_abs_mps",
+        "position_rmse_m",
+        "position_horizontal_rmse_m",
+        "position_depth_rmse_m",
+        "position_final_error_m",
+        "bias_rmse_mps",
+        "bias_final_error_mps",
+        "contact_horizontal_rmse_m",
+        "contact_depth_rmse_m",
+        "ssp_rms_mps",
+        "ssp_max_abs_mps",
     ):
         assert m[name] == pytest.approx(0.0, abs=1e-12), name
     assert (m["contact_n_matched"], m["contact_n_unmatched"], m["contact_n_missed"]) == (2, 0, 0)
@@ -119,11 +126,21 @@ def test_ssp_error_only_counts_the_insonified_column(log):
 
 def test_contacts_are_matched_by_id_and_unmatched_counted(log):
     est = truth_estimate(log)
+    # An id unknown to the truth is matched by position (within 50 m) ...
     relabelled = dataclasses.replace(est, contact_id=[0, 99])
     m = metrics(log, relabelled)
+    assert (m["contact_n_matched"], m["contact_n_unmatched"], m["contact_n_missed"]) == (2, 0, 0)
+    assert m["contact_n_matched_by_position"] == 1
+    # ... and left unmatched when it is far from every free true contact.
+    far = dataclasses.replace(
+        relabelled, contact_m=est.contact_m + [[0.0, 0.0, 0.0], [500.0, 0.0, 0.0]]
+    )
+    m = metrics(log, far)
     assert (m["contact_n_matched"], m["contact_n_unmatched"], m["contact_n_missed"]) == (1, 1, 1)
     none = dataclasses.replace(
-        est, contact_id=np.zeros(0, int), contact_m=np.zeros((0, 3)),
+        est,
+        contact_id=np.zeros(0, int),
+        contact_m=np.zeros((0, 3)),
         contact_cov_m2=np.zeros((0, 3, 3)),
     )
     m = metrics(log, none)
@@ -206,8 +223,9 @@ def test_dead_reckoning_covariance_is_consistent_over_missions():
         assert m["position_nees_count"] == len(lg.pings)
         tr = lg.truth.track
         tk = dr.time_s[-1]
-        err = dr.position_m[-1] - [np.interp(tk, tr.time_s, c) for c in
-                                   (tr.east_m, tr.north_m, tr.depth_m)]
+        err = dr.position_m[-1] - [
+            np.interp(tk, tr.time_s, c) for c in (tr.east_m, tr.north_m, tr.depth_m)
+        ]
         d2.append(float(nees(err[None], dr.position_cov_m2[-1:])[0]))
     lo, hi = anees_bounds(len(d2), 3)
     assert lo <= np.mean(d2) / 3.0 <= hi

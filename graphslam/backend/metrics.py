@@ -147,8 +147,12 @@ def metrics(log_with_truth: MissionLog, estimate: Estimate, *, chart: bool = Fal
         ``contact_id`` (the detection id is the truth id in simulated logs
         with track ids):
 
-        - ``contact_n_matched``, ``contact_n_unmatched`` (estimated ids not
-          in the truth), ``contact_n_missed`` (true contacts not estimated).
+        - ``contact_n_matched``, ``contact_n_unmatched`` (estimated contacts
+          matched to none), ``contact_n_missed`` (true contacts not
+          estimated). Contacts are matched by id; those whose id is not a
+          truth id (started by data association) to the nearest unmatched
+          true contact within ``CONTACT_MATCH_RADIUS_M`` (50 m), counted in
+          ``contact_n_matched_by_position``.
         - ``contact_horizontal_rmse_m``, ``contact_depth_rmse_m``,
           ``contact_horizontal_max_m`` over the matched contacts.
         - ``contact_anees`` and its bounds (dof 3, J matched contacts).
@@ -226,13 +230,44 @@ def metrics(log_with_truth: MissionLog, estimate: Estimate, *, chart: bool = Fal
     return out
 
 
+CONTACT_MATCH_RADIUS_M = 50.0  # match radius (m) for contacts without a truth id
+
+
 def _contact_metrics(log: MissionLog, estimate: Estimate) -> dict:
     tc = log.truth.contacts
     true_ids = tc.contact_id
     lookup = {int(c): i for i, c in enumerate(true_ids)}
     est_rows = [j for j, c in enumerate(estimate.contact_id) if int(c) in lookup]
     truth_rows = [lookup[int(estimate.contact_id[j])] for j in est_rows]
+    # Contacts the estimator labelled itself (data association) are matched to
+    # the nearest still-unmatched true contact, greedily, within the radius.
+    free_est = [j for j in range(estimate.contact_id.size) if j not in est_rows]
+    free_true = [i for i in range(true_ids.size) if i not in truth_rows]
+    pairs = sorted(
+        (
+            float(
+                np.hypot(
+                    estimate.contact_m[j, 0] - tc.east_m[i],
+                    estimate.contact_m[j, 1] - tc.north_m[i],
+                )
+            ),
+            j,
+            i,
+        )
+        for j in free_est
+        for i in free_true
+    )
+    by_position = 0
+    for dist, j, i in pairs:
+        if dist > CONTACT_MATCH_RADIUS_M:
+            break
+        if j in est_rows or i in truth_rows:
+            continue
+        est_rows.append(j)
+        truth_rows.append(i)
+        by_position += 1
     out = {
+        "contact_n_matched_by_position": by_position,
         "contact_n_matched": len(est_rows),
         "contact_n_unmatched": int(estimate.contact_id.size - len(est_rows)),
         "contact_n_missed": int(len(set(lookup.values()) - set(truth_rows))),
