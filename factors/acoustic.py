@@ -17,7 +17,7 @@ functions capture only plain records (never the graph or the solver).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -71,8 +71,6 @@ class FactorStats:
 
     evaluations: int = 0
     inactive: int = 0
-    outside_profile: int = 0
-    by_reason: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True)

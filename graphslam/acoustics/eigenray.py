@@ -405,7 +405,11 @@ def _delta_outer(med: _Medium, tab: _Table, tg: _Targets):
 
 
 def _coefficient_arrays(up, n):
-    """Vectorized :func:`_family_coefficients` over arrays of branches."""
+    """(alpha, beta, gamma, last leg descends) per branch, with R = alpha A + beta B + gamma Δ.
+
+    Vectorized over arrays of branches (launched up?, number of turns); the
+    module docstring's table, written once.
+    """
     n = np.asarray(n, dtype=float)
     up = np.asarray(up, dtype=bool)
     odd = (n % 2) == 1
@@ -418,12 +422,9 @@ def _coefficient_arrays(up, n):
 
 
 def _family_coefficients(up: bool, n: int):
-    """(alpha, beta, gamma, last leg descends) with R = alpha A + beta B + gamma Δ."""
-    if n == 0:
-        return (0, 0, -1, False) if up else (0, 0, 1, True)
-    if up:
-        return (n + 1, n - 1, 1, True) if n % 2 else (n, n, -1, False)
-    return (n - 1, n + 1, -1, False) if n % 2 else (n, n, 1, True)
+    """:func:`_coefficient_arrays` for one branch, as Python numbers."""
+    alpha, beta, gamma, last_down = _coefficient_arrays(up, n)
+    return int(alpha), int(beta), int(gamma), bool(last_down)
 
 
 def _families(max_turns: int):
