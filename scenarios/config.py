@@ -152,7 +152,7 @@ class Scenario:
             return UniformWorld(
                 profile=profile, seabed_m=float(opts["seabed_m"]), contact_positions=contacts
             )
-        except (TypeError, ValueError, KeyError) as exc:
+        except (TypeError, ValueError, KeyError, ArithmeticError) as exc:
             raise ValueError(f"{self.source}: [world] {exc}") from exc
 
     def build_trajectory(self, world: World) -> trajectory.Trajectory:
@@ -167,7 +167,7 @@ class Scenario:
             opts["start_east_m"], opts["start_north_m"] = float(east), float(north)
         try:
             return TRAJECTORIES[self.trajectory_kind](**opts)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, ArithmeticError) as exc:
             raise ValueError(f"{self.source}: [trajectory] {exc}") from exc
 
     def build_sensors(self) -> dict:
@@ -175,7 +175,7 @@ class Scenario:
         for name, cls in SENSORS.items():
             try:
                 out[name] = cls(**dict(self.sensor_options.get(name, {})))
-            except (TypeError, ValueError) as exc:
+            except (TypeError, ValueError, ArithmeticError) as exc:
                 raise ValueError(f"{self.source}: [sensors.{name}] {exc}") from exc
         return out
 
@@ -213,6 +213,8 @@ def parse_scenario(text: str, *, source: str = "<string>") -> Scenario:
             "(known: scenario, world, trajectory, sensors)"
         )
     head = doc.get("scenario", {})
+    if not isinstance(head, Mapping):
+        raise ValueError(f"{source}: [scenario] must be a table, got {head!r}")
     extra = set(head) - {"name", "description", "seed"}
     if extra:
         raise ValueError(
@@ -231,7 +233,7 @@ def parse_scenario(text: str, *, source: str = "<string>") -> Scenario:
             f"{source}: [world] table with a 'kind' key is required (kinds: {', '.join(WORLDS)})"
         )
     kind = world["kind"]
-    if kind not in WORLDS:
+    if not isinstance(kind, str) or kind not in WORLDS:
         raise ValueError(
             f"{source}: [world] key 'kind' = {kind!r} is unknown (kinds: {', '.join(WORLDS)})"
         )
@@ -252,7 +254,7 @@ def parse_scenario(text: str, *, source: str = "<string>") -> Scenario:
             f"(kinds: {', '.join(TRAJECTORIES)})"
         )
     tkind = traj["kind"]
-    if tkind not in TRAJECTORIES:
+    if not isinstance(tkind, str) or tkind not in TRAJECTORIES:
         raise ValueError(
             f"{source}: [trajectory] key 'kind' = {tkind!r} is unknown "
             f"(kinds: {', '.join(TRAJECTORIES)})"
@@ -298,7 +300,7 @@ def parse_scenario(text: str, *, source: str = "<string>") -> Scenario:
     if kind in ("sab-transit", "blake-plateau"):
         try:
             WORLDS[kind](**world_options)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, ArithmeticError) as exc:
             raise ValueError(f"{source}: [world] {exc}") from exc
     return scenario
 
@@ -322,7 +324,15 @@ def load_scenario(name_or_path) -> Scenario:
             raise ValueError(f"unknown scenario '{name_or_path}' (presets: {names})")
         path = preset
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         raise ValueError(f"{path}: cannot read scenario file: {exc.strerror}") from exc
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise ValueError(
+            f"{path} line {line}: not UTF-8 text (byte {data[exc.start]:#04x} at offset "
+            f"{exc.start}); TOML files must be UTF-8"
+        ) from None
     return parse_scenario(text, source=str(path.name if path.parent == PRESET_DIR else path))

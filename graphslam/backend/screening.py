@@ -1,0 +1,717 @@
+"""Screening of a mission log before graph building: find, count and drop faulty measurements.
+
+A backend that runs for hours unattended must keep going through bad data,
+never lose what it accepted, and say clearly what it rejected.
+:func:`screen` checks every measurement table of a
+:class:`~graphslam.missionlog.MissionLog` before any factor is built and
+returns a clean log plus a :class:`FaultReport`: per fault type the number of
+rows, the action taken and the first few examples (table, row of the input
+log, field, value). Rows that cannot be measurements (non-finite values,
+angles out of range, impossible travel times, time going backwards, ...)
+are dropped, and rows that hang on a dropped row (the detections and fan
+cells of a dropped ping, the nodes of a dropped cast) go with it and are
+counted too; nothing else is touched, and the truth part of a simulated
+log, when present, is realigned row for row so metrics still apply. Faults
+that are data rather than errors (gaps in the INS stream) are kept and
+reported. The fault types, how each is detected and what is done are listed
+in ``docs/faults.md``. :func:`runtime_faults` adds what only the run can see
+(detections with no eigenray through the SSP estimate, residuals the Huber
+kernel down-weighted, unlabelled detections that no gate accepted) to the
+same report. The module leaves the estimation itself to the smoothers and
+baselines, and the strict file rules to :mod:`graphslam.missionlog.io`
+(a file that breaks them does not read; a log built in memory, from a
+converter or a simulation, is screened here).
+
+Examples
+--------
+>>> import numpy as np
+>>> from dataclasses import replace
+>>> from graphslam.missionlog import MEASUREMENT_TABLES, MissionLog, records
+>>> tables = {name: table.empty() for name, table in MEASUREMENT_TABLES.items()}
+>>> tables["depth"] = records.DepthTable(time_s=[0.0, 1.0, 1.0, 2.0], depth_m=[5, 5, 5, np.nan])
+>>> clean, report = screen(MissionLog(meta={}, sensors={}, **tables))
+>>> len(clean.depth), report.counts
+(2, {'non_finite': 1, 'duplicate_timestamp': 1})
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from graphslam.acoustics.ssp import MAX_SPEED_MPS, MIN_SPEED_MPS
+from graphslam.missionlog.records import (
+    AssociationTruth,
+    MissionLog,
+    Truth,
+)
+
+__all__ = ["FAULT_TYPES", "FaultReport", "ScreeningConfig", "runtime_faults", "screen"]
+
+log_ = logging.getLogger(__name__)
+
+#: Every fault type :func:`screen` and :func:`runtime_faults` report, with what is done.
+FAULT_TYPES: Mapping[str, str] = {
+    "non_finite": "row dropped",
+    "sigma_not_positive": "row dropped",
+    "elevation_out_of_range": "row dropped",
+    "bearing_outside_sector": "row dropped",
+    "travel_time_not_positive": "row dropped",
+    "travel_time_beyond_range": "row dropped",
+    "speed_out_of_range": "row dropped",
+    "depth_out_of_range": "row dropped",
+    "index_out_of_range": "row dropped",
+    "duplicate_timestamp": "row dropped (the first row with that time is kept)",
+    "backwards_timestamp": "row dropped (fewest rows dropped to restore time order)",
+    "ping_index_unsorted": "rows reordered by ping (stable)",
+    "parent_dropped": "row dropped with its ping or cast",
+    "cast_node_not_deepening": "node dropped",
+    "cast_too_few_nodes": "cast dropped",
+    "track_outlier": "row dropped (inconsistent with the same track on nearby pings)",
+    "ins_gap": "kept (odometry over the gap is reported)",
+    "cast_contradicts_velocimeter": "cast excluded from the EOF basis",
+    "cast_contradicts_velocimeter_kept": "kept with a warning (no other cast in its group)",
+    "no_eigenray": "detection unused or its factor inactive at the estimate",
+    "huber_downweighted": "kept, down-weighted by the Huber kernel",
+    "unassociated_detection": "unlabelled detection in no factor (false alarm or not confirmed)",
+}
+
+#: Tables whose rows are a time series (``time_s`` strictly increasing after screening).
+_TIME_SERIES = ("ins", "depth", "velocimeter", "navfix", "pings")
+#: Tables of sonar returns (detections and single-ping bathymetry cells).
+_RETURNS = ("detections", "fan")
+#: Parent table, child tables and the child's index column into the parent.
+_CHILDREN = (("pings", _RETURNS, "ping_index"), ("casts", ("cast_nodes",), "cast_index"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScreeningConfig:
+    """Thresholds of :func:`screen` (defaults in brackets).
+
+    Parameters
+    ----------
+    ins_gap_factor : float
+        An INS interval longer than this many times the median interval is a
+        gap [5].
+    range_margin : float
+        A return is beyond range when its two-way time exceeds
+        ``2 range_margin hypot(max_range_m, deepest cast node) / MIN_SPEED_MPS``:
+        the slant path to the farthest point the sonar can see, lengthened by
+        this factor for ray curvature, at the slowest physical sound speed [1.25].
+    bearing_margin_sigmas : float
+        Bearings may exceed the half sector by this many bearing σ [3].
+    min_depth_m : float
+        Depth-sensor readings above this (m, negative: above the surface) are
+        out of range [-1].
+    track_gate_sigmas : float or None
+        Gate of the track consistency check, in units of max(σ, robust local
+        scatter) [6]; None disables it. See :func:`screen`.
+    track_window_pings : int
+        Half window (pings) of the track consistency check [4].
+    cast_velocimeter_tolerance_mps : float
+        A cast whose speed at the vehicle's median depth differs from the
+        median velocimeter reading by more than this contradicts it [15]:
+        casts of one region spread by up to about 8 m/s at 50 m in the SAB
+        scenario (and the seed's own outdated cast by 7 m/s), so only a
+        difference well beyond ocean variability is called a contradiction.
+    max_examples : int
+        Examples kept per fault type [5].
+    """
+
+    ins_gap_factor: float = 5.0
+    range_margin: float = 1.25
+    bearing_margin_sigmas: float = 3.0
+    min_depth_m: float = -1.0
+    track_gate_sigmas: float | None = 6.0
+    track_window_pings: int = 4
+    cast_velocimeter_tolerance_mps: float = 15.0
+    max_examples: int = 5
+
+
+@dataclass
+class FaultReport:
+    """Counts of each fault type with the action taken and the first examples.
+
+    ``as_dict()`` is the plain (JSON-ready) form stored in
+    ``Estimate.info["faults"]``::
+
+        {"total": 3,
+         "faults": {"non_finite": {"count": 2, "action": "row dropped",
+                                   "tables": {"ins": 1, "detections": 1},
+                                   "examples": [{"table": "ins", "row": 7,
+                                                 "field": "heading_rad", "value": nan}, ...]},
+                    ...}}
+
+    Rows are 0-based rows of the log given to :func:`screen`.
+    """
+
+    max_examples: int = 5
+    entries: dict = field(default_factory=dict)
+    #: Input row of each output row, per table (set by :func:`screen`; not in ``as_dict``).
+    source_rows: dict = field(default_factory=dict, repr=False)
+
+    def add(self, fault: str, table: str, rows, field_name: str, values, *, action=None) -> None:
+        """Record ``len(rows)`` rows of ``table`` with fault ``fault`` (no-op when empty)."""
+        rows = np.asarray(rows, dtype=int).reshape(-1)
+        if rows.size == 0:
+            return
+        values = np.broadcast_to(np.asarray(values), rows.shape)
+        entry = self.entries.setdefault(
+            fault,
+            {"count": 0, "action": action or FAULT_TYPES[fault], "tables": {}, "examples": []},
+        )
+        entry["count"] += int(rows.size)
+        entry["tables"][table] = entry["tables"].get(table, 0) + int(rows.size)
+        room = self.max_examples - len(entry["examples"])
+        for row, value in zip(rows[:room], values[:room], strict=True):
+            entry["examples"].append(
+                {"table": table, "row": int(row), "field": field_name, "value": _plain(value)}
+            )
+        log_.warning(
+            "%s: %d row(s) of table '%s' (field '%s', first row %d, value %r): %s",
+            fault,
+            rows.size,
+            table,
+            field_name,
+            int(rows[0]),
+            _plain(values[0]),
+            entry["action"],
+        )
+
+    def add_count(self, fault: str, table: str, n: int, **extra) -> None:
+        """Record ``n`` rows of ``table`` with fault ``fault`` whose rows are not known."""
+        if n <= 0:
+            return
+        entry = self.entries.setdefault(
+            fault, {"count": 0, "action": FAULT_TYPES[fault], "tables": {}, "examples": []}
+        )
+        entry["count"] += int(n)
+        entry["tables"][table] = entry["tables"].get(table, 0) + int(n)
+        entry.update(extra)
+        log_.warning("%s: %d row(s) of table '%s': %s", fault, n, table, entry["action"])
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Rows per fault type, in the order first seen."""
+        return {fault: entry["count"] for fault, entry in self.entries.items()}
+
+    def count(self, fault: str, table: str | None = None) -> int:
+        entry = self.entries.get(fault)
+        if entry is None:
+            return 0
+        return entry["count"] if table is None else entry["tables"].get(table, 0)
+
+    def as_dict(self) -> dict:
+        """The report as plain dicts, lists, ints, floats and strings (a deep copy)."""
+        return {
+            "total": int(sum(self.counts.values())),
+            "faults": copy.deepcopy(self.entries),
+        }
+
+
+def _plain(value):
+    """A numpy scalar as a Python number or string; NaN and infinities as "nan", "inf", "-inf".
+
+    Strings keep the report strict JSON (metrics.json is written with
+    ``allow_nan=False``) and still say what the value was.
+    """
+    value = np.asarray(value).reshape(-1)[0] if np.ndim(value) else value
+    value = value.item() if isinstance(value, np.generic) else value
+    if isinstance(value, float) and not np.isfinite(value):
+        return str(value)
+    return value
+
+
+def _sensor_float(log: MissionLog, sensor: str, key: str) -> float | None:
+    try:
+        value = float(log.sensors.get(sensor, {}).get(key))
+    except (TypeError, ValueError):
+        return None
+    return value if np.isfinite(value) and value > 0.0 else None
+
+
+def _monotone_rows(t: np.ndarray) -> np.ndarray:
+    """Indices of the longest strictly increasing subsequence of ``t`` (earliest on ties).
+
+    The fewest rows to drop so that the rest is in time order: one clock
+    glitch forward or backward costs one row, not every row after it.
+    """
+    import bisect
+
+    n = t.size
+    if n == 0 or np.all(np.diff(t) > 0.0):
+        return np.arange(n)
+    tails: list[float] = []
+    tail_index: list[int] = []
+    parent = np.full(n, -1)
+    for i, value in enumerate(t.tolist()):
+        pos = bisect.bisect_left(tails, value)
+        if pos == len(tails):
+            tails.append(value)
+            tail_index.append(i)
+        elif value < tails[pos]:
+            tails[pos] = value
+            tail_index[pos] = i
+        else:
+            continue  # equal to the tail there: keep the earlier row
+        parent[i] = tail_index[pos - 1] if pos else -1
+    out = []
+    i = tail_index[-1]
+    while i >= 0:
+        out.append(i)
+        i = parent[i]
+    return np.array(out[::-1], dtype=int)
+
+
+class _Screen:
+    """Working state: columns and keep-masks of every table, by the input's rows."""
+
+    def __init__(self, log: MissionLog, config: ScreeningConfig) -> None:
+        self.log = log
+        self.config = config
+        self.report = FaultReport(max_examples=config.max_examples)
+        self.columns = {name: table.columns() for name, table in log.tables().items()}
+        self.keep = {name: np.ones(len(table), dtype=bool) for name, table in log.tables().items()}
+        self.order = {name: np.arange(len(table)) for name, table in log.tables().items()}
+
+    def drop(self, fault: str, table: str, bad: np.ndarray, field_name: str, values=None) -> None:
+        """Drop kept rows where ``bad`` holds, recording them as ``fault``."""
+        hit = self.keep[table] & bad
+        rows = np.flatnonzero(hit)
+        if values is None:
+            values = self.columns[table][field_name]
+        self.report.add(fault, table, rows, field_name, np.asarray(values)[rows])
+        self.keep[table] &= ~hit
+
+    # -- row rules ---------------------------------------------------------------
+
+    def non_finite(self) -> None:
+        for table, cols in self.columns.items():
+            for name, values in cols.items():
+                if values.dtype.kind == "f":
+                    self.drop("non_finite", table, ~np.isfinite(values), name)
+
+    def value_ranges(self) -> None:
+        c, log, cfg = self.columns, self.log, self.config
+        for name in ("sigma_time_s", "sigma_elevation_rad", "sigma_bearing_rad"):
+            self.drop("sigma_not_positive", "detections", c["detections"][name] <= 0.0, name)
+        self.drop("sigma_not_positive", "navfix", c["navfix"]["sigma_m"] <= 0.0, "sigma_m")
+        sector = _sensor_float(log, "fls", "sector_rad")
+        max_range = _sensor_float(log, "fls", "max_range_m")
+        sigma_bearing = _sensor_float(log, "fls", "sigma_bearing_rad") or 0.0
+        half = np.pi if sector is None else 0.5 * sector + cfg.bearing_margin_sigmas * sigma_bearing
+        deepest = float(np.max(c["cast_nodes"]["depth_m"], initial=0.0, where=self.keep_finite()))
+        for table in _RETURNS:
+            cols = c[table]
+            self.drop(
+                "elevation_out_of_range",
+                table,
+                np.abs(cols["elevation_rad"]) > 0.5 * np.pi,
+                "elevation_rad",
+            )
+            self.drop(
+                "bearing_outside_sector", table, np.abs(cols["bearing_rad"]) > half, "bearing_rad"
+            )
+            tau = cols["two_way_time_s"]
+            self.drop("travel_time_not_positive", table, tau <= 0.0, "two_way_time_s")
+            if max_range is not None:
+                tau_max = 2.0 * cfg.range_margin * np.hypot(max_range, deepest) / MIN_SPEED_MPS
+                self.drop("travel_time_beyond_range", table, tau > tau_max, "two_way_time_s")
+        for table in ("velocimeter", "cast_nodes"):
+            speed = c[table]["speed_mps"]
+            bad = (speed < MIN_SPEED_MPS) | (speed > MAX_SPEED_MPS)
+            self.drop("speed_out_of_range", table, bad, "speed_mps")
+        self.drop("depth_out_of_range", "depth", c["depth"]["depth_m"] < cfg.min_depth_m, "depth_m")
+        self.drop("depth_out_of_range", "cast_nodes", c["cast_nodes"]["depth_m"] < 0.0, "depth_m")
+        n_pings, n_casts = len(log.pings), len(log.casts)
+        for table in _RETURNS:
+            index = c[table]["ping_index"]
+            self.drop("index_out_of_range", table, (index < 0) | (index >= n_pings), "ping_index")
+        index = c["cast_nodes"]["cast_index"]
+        self.drop(
+            "index_out_of_range", "cast_nodes", (index < 0) | (index >= n_casts), "cast_index"
+        )
+
+    def keep_finite(self) -> np.ndarray:
+        return self.keep["cast_nodes"] & np.isfinite(self.columns["cast_nodes"]["depth_m"])
+
+    def time_order(self) -> None:
+        for table in _TIME_SERIES:
+            t = self.columns[table]["time_s"]
+            rows = np.flatnonzero(self.keep[table])
+            kept = rows[_monotone_rows(t[rows])]
+            out = np.setdiff1d(rows, kept)
+            if out.size == 0:
+                continue
+            duplicate = np.isin(t[out], t[kept])
+            for fault, sel in (
+                ("duplicate_timestamp", duplicate),
+                ("backwards_timestamp", ~duplicate),
+            ):
+                bad = np.zeros(t.size, dtype=bool)
+                bad[out[sel]] = True
+                self.drop(fault, table, bad, "time_s")
+
+    def orphans(self) -> None:
+        """Drop the returns of dropped pings and the nodes of dropped casts."""
+        for parent, children, index_name in _CHILDREN:
+            alive = self.keep[parent]
+            for child in children:
+                index = self.columns[child][index_name]
+                valid = (index >= 0) & (index < alive.size)
+                orphan = np.zeros(index.size, dtype=bool)
+                orphan[valid] = ~alive[index[valid]]
+                self.drop("parent_dropped", child, orphan, index_name)
+
+    def cast_nodes(self) -> None:
+        """Nodes must deepen within each cast; a cast needs two nodes."""
+        c = self.columns["cast_nodes"]
+        rows = np.flatnonzero(self.keep["cast_nodes"])
+        bad = np.zeros(self.keep["cast_nodes"].size, dtype=bool)
+        for cast in np.unique(c["cast_index"][rows]):
+            mine = rows[c["cast_index"][rows] == cast]
+            depth = c["depth_m"][mine]
+            deeper = depth > np.concatenate(([-np.inf], np.maximum.accumulate(depth)[:-1]))
+            bad[mine[~deeper]] = True
+        self.drop("cast_node_not_deepening", "cast_nodes", bad, "depth_m")
+        counts = np.bincount(
+            c["cast_index"][self.keep["cast_nodes"]], minlength=self.keep["casts"].size
+        )
+        self.drop("cast_too_few_nodes", "casts", counts < 2, "time_s", values=counts)
+
+    def ping_order(self) -> None:
+        """Returns must be grouped by ping in order (the builder splits them by ping)."""
+        for table in _RETURNS:
+            index = self.columns[table]["ping_index"]
+            rows = np.flatnonzero(self.keep[table])
+            if np.all(np.diff(index[rows]) >= 0):
+                continue
+            late = np.zeros(index.size, dtype=bool)
+            late[rows[1:]] = np.diff(index[rows]) < 0
+            self.report.add(
+                "ping_index_unsorted", table, np.flatnonzero(late), "ping_index", index[late]
+            )
+            self.order[table] = np.argsort(index, kind="stable")
+
+    def track_outliers(self) -> None:
+        """Detections of one sonar track that jump away from the same track on nearby pings.
+
+        A fixed contact seen from a vehicle moving at a few m/s gives
+        smooth series of τ, θ and φ over pings. For each row, a Theil-Sen
+        line through the other rows of its track within ±``track_window_pings``
+        predicts the row; a residual beyond ``track_gate_sigmas`` times
+        max(σ, 1.4826 MAD of the window's residuals) is an outlier. Tracks
+        with more than one arrival on a ping (multipath) are left to the
+        robust kernel, as are tracks with fewer than five rows.
+        """
+        gate = self.config.track_gate_sigmas
+        if gate is None:
+            return
+        c = self.columns["detections"]
+        keep = self.keep["detections"]
+        window = self.config.track_window_pings
+        bad = np.zeros(keep.size, dtype=bool)
+        culprit = np.full(keep.size, "", dtype=object)
+        ids = c["detection_id"]
+        for track in np.unique(ids[keep & (ids >= 0)]):
+            rows = np.flatnonzero(keep & (ids == track))
+            ping = c["ping_index"][rows]
+            if rows.size < 5 or np.unique(ping).size != rows.size:
+                continue
+            order = np.argsort(ping, kind="stable")
+            rows, ping = rows[order], ping[order]
+            # Neighbours of each row: the other rows of the track within the window.
+            lo = np.searchsorted(ping, ping - window, side="left")
+            hi = np.searchsorted(ping, ping + window, side="right")
+            slot = lo[:, None] + np.arange(2 * window + 1)[None, :]
+            valid = (slot < hi[:, None]) & (slot != np.arange(rows.size)[:, None])
+            slot = np.minimum(slot, rows.size - 1)
+            enough = valid.sum(axis=1) >= 4
+            for name, sigma_name in (
+                ("two_way_time_s", "sigma_time_s"),
+                ("elevation_rad", "sigma_elevation_rad"),
+                ("bearing_rad", "sigma_bearing_rad"),
+            ):
+                x = c[name][rows]
+                resid, mad = _theil_sen_residuals(
+                    ping[slot].astype(float), x[slot], valid, ping.astype(float), x
+                )
+                scale = np.maximum(c[sigma_name][rows], 1.4826 * mad)
+                with np.errstate(invalid="ignore"):
+                    out = enough & (np.abs(resid) > gate * scale) & ~bad[rows]
+                bad[rows[out]] = True
+                culprit[rows[out]] = name
+        for name in ("two_way_time_s", "elevation_rad", "bearing_rad"):
+            self.drop("track_outlier", "detections", bad & (culprit == name), name)
+
+    def ins_gaps(self) -> None:
+        t = self.columns["ins"]["time_s"][self.keep["ins"]]
+        rows = np.flatnonzero(self.keep["ins"])
+        if t.size < 3:
+            return
+        dt = np.diff(t)
+        gap = dt > self.config.ins_gap_factor * float(np.median(dt))
+        self.report.add("ins_gap", "ins", rows[1:][gap], "time_s", dt[gap])
+
+    def casts_vs_velocimeter(self) -> None:
+        """Casts whose speed at the vehicle depth contradicts the velocimeter."""
+        c = self.columns
+        speed = c["velocimeter"]["speed_mps"][self.keep["velocimeter"]]
+        depth = c["depth"]["depth_m"][self.keep["depth"]]
+        if speed.size == 0 or depth.size == 0:
+            return
+        c_vel, z = float(np.median(speed)), float(np.median(depth))
+        nodes = c["cast_nodes"]
+        node_keep = self.keep["cast_nodes"]
+        diff = np.full(self.keep["casts"].size, np.nan)
+        for cast in np.flatnonzero(self.keep["casts"]):
+            mine = node_keep & (nodes["cast_index"] == cast)
+            zc, cc = nodes["depth_m"][mine], nodes["speed_mps"][mine]
+            if zc.size >= 2 and zc[0] <= z <= zc[-1]:
+                diff[cast] = float(np.interp(z, zc, cc)) - c_vel
+        with np.errstate(invalid="ignore"):
+            contra = self.keep["casts"] & (
+                np.abs(diff) > self.config.cast_velocimeter_tolerance_mps
+            )
+        if not contra.any():
+            return
+        groups = c["casts"]["group"]
+        kept_alone = np.zeros_like(contra)
+        for group in np.unique(groups[contra]):
+            mine = self.keep["casts"] & (groups == group)
+            if not np.any(mine & ~contra):
+                kept_alone |= mine & contra
+        self.report.add(
+            "cast_contradicts_velocimeter_kept",
+            "casts",
+            np.flatnonzero(kept_alone),
+            "speed_mps",
+            diff[kept_alone],
+        )
+        self.drop("cast_contradicts_velocimeter", "casts", contra & ~kept_alone, "speed_mps", diff)
+
+    # -- result ------------------------------------------------------------------
+
+    def rows(self, table: str) -> np.ndarray:
+        """Input rows of ``table`` kept, in output order."""
+        order = self.order[table]
+        return order[self.keep[table][order]]
+
+    def clean_log(self) -> MissionLog:
+        log = self.log
+        columns = {name: dict(cols) for name, cols in self.columns.items()}
+        for parent, children, index_name in _CHILDREN:
+            new_index = np.cumsum(self.keep[parent]) - 1
+            for child in children:
+                index = columns[child][index_name]
+                rows = self.keep[child]  # kept rows point at kept parents
+                renumbered = index.copy()
+                renumbered[rows] = new_index[index[rows]]
+                columns[child][index_name] = renumbered
+        tables = {}
+        for name, table in log.tables().items():
+            rows = self.rows(name)
+            tables[name] = type(table)(**{k: v[rows] for k, v in columns[name].items()})
+        truth = log.truth
+        if truth is not None:
+            truth = _realigned_truth(
+                log, self.rows("detections"), self.rows("pings"), self.rows("fan")
+            )
+        return MissionLog(meta=log.meta, sensors=log.sensors, truth=truth, **tables)
+
+
+def _theil_sen_residuals(t, x, valid, t0, x0) -> tuple[np.ndarray, np.ndarray]:
+    """Residual of each (t0, x0) from the Theil-Sen line through its row of (t, x).
+
+    ``t``, ``x``, ``valid``: (n, m) neighbours of each of the n points
+    (``valid`` masks the padding). Returns the residuals (n,) and the MAD of
+    the neighbours' residuals from the line (n,); NaN where too few.
+    """
+    i, j = np.triu_indices(t.shape[1], 1)
+    dt = t[:, j] - t[:, i]
+    ok = valid[:, i] & valid[:, j] & (dt != 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slopes = np.where(ok, (x[:, j] - x[:, i]) / np.where(ok, dt, 1.0), np.nan)
+    usable = ok.any(axis=1)
+    slope = np.zeros(t.shape[0])
+    slope[usable] = np.nanmedian(slopes[usable], axis=1)
+    level = np.where(valid, x - slope[:, None] * t, np.nan)
+    any_valid = valid.any(axis=1)
+    intercept = np.full(t.shape[0], np.nan)
+    intercept[any_valid] = np.nanmedian(level[any_valid], axis=1)
+    resid = level - intercept[:, None]
+    mad = np.full(t.shape[0], np.nan)
+    mad[any_valid] = np.nanmedian(np.abs(resid[any_valid]), axis=1)
+    return x0 - (intercept + slope * t0), mad
+
+
+def _realigned_truth(log: MissionLog, det_rows, ping_rows, fan_rows) -> Truth:
+    """The truth with its per-detection, per-ping and per-fan-cell rows kept like the log's."""
+    truth = log.truth
+    changes: dict = {}
+    assoc = truth.association
+    if len(assoc) == len(log.detections):
+        changes["association"] = AssociationTruth(
+            contact_id=assoc.contact_id[det_rows], branch=assoc.branch[det_rows]
+        )
+    if truth.ssp_speed_mps.shape[0] == len(log.pings):
+        changes["ssp_speed_mps"] = truth.ssp_speed_mps[ping_rows]
+    for name in ("fan_east_m", "fan_north_m", "fan_depth_m"):
+        values = getattr(truth, name)
+        if values.size == len(log.fan):
+            changes[name] = values[fan_rows]
+    return replace(truth, **changes)
+
+
+def screen(
+    log: MissionLog, config: ScreeningConfig | None = None
+) -> tuple[MissionLog, FaultReport]:
+    """Check every measurement table; return the clean log and what was found.
+
+    The checks, in order (a row is counted under the first it fails):
+    non-finite values in any float column; non-positive sigmas (detections,
+    fixes); elevations outside [-π/2, π/2]; bearings outside the sonar
+    sector (``sensors["fls"]["sector_rad"]`` plus
+    ``bearing_margin_sigmas`` σ; ±π without it); two-way times <= 0 or
+    beyond range (``sensors["fls"]["max_range_m"]``, see
+    :class:`ScreeningConfig`); sound speeds outside [MIN_SPEED_MPS,
+    MAX_SPEED_MPS]; depths above ``min_depth_m`` (negative cast depths);
+    ping and cast indices that point nowhere; duplicate and backwards
+    timestamps in the INS, depth, velocimeter, NAV fix and ping series (the
+    longest strictly increasing run is kept); returns of dropped pings and
+    nodes of dropped casts; cast nodes that do not deepen and casts left
+    with fewer than two nodes; detections inconsistent with their own
+    sonar track (``track_gate_sigmas``); returns not grouped by ping
+    (reordered). Then, kept but reported: INS gaps; casts contradicting the
+    velocimeter are excluded from the EOF basis (dropped from the casts
+    table) unless no other cast of their group is left, in which case they
+    are kept with a warning.
+
+    Parameters
+    ----------
+    log : MissionLog
+        Any log, with or without truth (the truth is realigned, never read).
+    config : ScreeningConfig, optional
+
+    Returns
+    -------
+    clean : MissionLog
+        The kept rows, indices renumbered; the same meta and sensors.
+    report : FaultReport
+        ``report.as_dict()`` for ``Estimate.info["faults"]`` and metrics.json.
+    """
+    config = config or ScreeningConfig()
+    state = _Screen(log, config)
+    state.non_finite()
+    state.value_ranges()
+    state.time_order()
+    state.orphans()
+    state.cast_nodes()
+    state.ping_order()
+    state.track_outliers()
+    state.ins_gaps()
+    state.casts_vs_velocimeter()
+    state.orphans()
+    clean = state.clean_log()
+    state.report.source_rows = {name: state.rows(name) for name in log.tables()}
+    return clean, state.report
+
+
+def runtime_faults(builder, result) -> dict:
+    """The builder's screening report plus what the run saw, as ``Estimate.info["faults"]``.
+
+    Evaluates every detection with a sonar track id at the final estimate
+    ``result`` (``gtsam.Values``): ``no_eigenray`` counts those that never
+    entered the graph (their return does not invert through the SSP
+    estimate, so no contact could start from it) or whose factor is
+    inactive there (no eigenray from the estimated sonar to the estimated
+    contact; the key ``acoustic_inactive_evaluations`` adds how often a
+    factor was inactive during the whole run); ``huber_downweighted`` those with a
+    whitened residual beyond ``config.huber_k``. ``unassociated_detection``
+    counts the unlabelled detections in no factor: skipped (no inversion, or
+    association off), rejected by every gate and never confirmed as a new
+    contact (false alarms die this way).
+
+    Parameters
+    ----------
+    builder : graphslam.backend.graph.GraphBuilder
+        After the run: its screened ``log``, ``faults``, ``model``,
+        ``config``, ``contacts_seen``, ``stats`` and association counters.
+    result : gtsam.Values
+        The final estimate.
+
+    Returns
+    -------
+    dict
+        :meth:`FaultReport.as_dict` of the combined report (the builder's
+        report is not changed).
+    """
+    from factors.acoustic import FlsArrival, acoustic_error
+    from factors.keys import A, L, X
+
+    report = copy.deepcopy(builder.faults)
+    log, cfg = builder.log, builder.config
+    det = log.detections
+    source = report.source_rows.get("detections", np.arange(len(det)))
+    no_ray, huber, huber_value = [], [], []
+    k_coeff = builder.model.n_coefficients
+    for row in np.flatnonzero(det.detection_id >= 0):
+        cid = int(det.detection_id[row])
+        if cid not in builder.contacts_seen:
+            no_ray.append(row)
+            continue
+        k = int(det.ping_index[row])
+        arrival = FlsArrival(
+            two_way_time_s=float(det.two_way_time_s[row]),
+            elevation_rad=float(det.elevation_rad[row]),
+            bearing_rad=float(det.bearing_rad[row]),
+            sigma_time_s=float(det.sigma_time_s[row]),
+            sigma_elevation_rad=float(det.sigma_elevation_rad[row]),
+            sigma_bearing_rad=float(det.sigma_bearing_rad[row]),
+            heading_rad=builder.heading_at(float(log.pings.time_s[k])),
+        )
+        coeff = result.atVector(A(builder.epoch_of(k))) if k_coeff else None
+        err, *_, ok = acoustic_error(
+            arrival, builder.model, result.atVector(X(k)), result.atVector(L(cid)), coeff
+        )
+        if not ok:
+            no_ray.append(row)
+            continue
+        whitened = float(np.max(np.abs(err / arrival.noise_sigmas())))
+        if cfg.huber_k is not None and whitened > cfg.huber_k:
+            huber.append(row)
+            huber_value.append(whitened)
+    rows = np.asarray(no_ray, dtype=int)
+    report.add(
+        "no_eigenray", "detections", source[rows], "two_way_time_s", det.two_way_time_s[rows]
+    )
+    rows = np.asarray(huber, dtype=int)
+    report.add(
+        "huber_downweighted",
+        "detections",
+        source[rows],
+        "whitened_residual",
+        np.asarray(huber_value),
+    )
+    n_unlabelled = int(np.sum(det.detection_id < 0))
+    if cfg.associate:
+        used = builder.associated + builder.n_new_contacts * cfg.confirm_hits
+    else:
+        used = 0
+    report.add_count(
+        "unassociated_detection",
+        "detections",
+        n_unlabelled - used,
+        skipped=int(builder.skipped_unlabelled),
+        associated=int(builder.associated),
+        contacts_started=int(builder.n_new_contacts),
+        tentative_left=len(builder.tentative),
+    )
+    out = report.as_dict()
+    out["acoustic_evaluations"] = int(builder.stats.evaluations)
+    out["acoustic_inactive_evaluations"] = int(builder.stats.inactive)
+    return out
