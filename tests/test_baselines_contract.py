@@ -1,0 +1,177 @@
+"""One contract, four estimators: one suite runs the smoother, the ABE EKF, the IMM, FastSLAM.
+
+The log is the seed §4.1 navigation-correction preset (40 pings, one
+contact one mile ahead on the shelf-break slope, one fix at the start),
+without the fan cells the estimators do not read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from graphslam.backend.graph import SmootherConfig
+from graphslam.baselines.contract import (
+    Estimator,
+    Smoother,
+    baseline_config,
+    make_estimator,
+)
+from graphslam.baselines.ekf import AbeEkf, EkfConfig
+from graphslam.baselines.fastslam import FastSlam, FastSlamConfig
+from graphslam.baselines.imm import Imm, ImmConfig
+from scenarios.config import PRESET_DIR, parse_scenario
+
+CASES = {
+    "isam2": lambda: Smoother(SmootherConfig()),
+    "abe-ekf": lambda: AbeEkf(EkfConfig()),
+    "imm": lambda: Imm(ImmConfig()),
+    "fastslam": lambda: FastSlam(FastSlamConfig(n_particles=30, seed=7)),
+}
+# One bad value per estimator: (config class, field, value).
+BAD = {
+    "isam2": (SmootherConfig, "n_eof_modes", 0),
+    "abe-ekf": (EkfConfig, "accel_noise_mps2", -1.0),
+    "imm": (ImmConfig, "stay_probability", 1.5),
+    "fastslam": (FastSlamConfig, "n_particles", 0),
+}
+
+
+@pytest.fixture(scope="module")
+def log():
+    text = (PRESET_DIR / "seed-4.1-nav-correction.toml").read_text()
+    text = text.replace("[sensors.fls]", "[sensors.fls]\nfan_n_bearings = 0\nfan_n_ranges = 0")
+    return parse_scenario(text, source="seed-4.1-nofan.toml").simulate()
+
+
+@pytest.fixture(scope="module")
+def results(log):
+    """Each estimator run once on the log WITH truth (it must not read it)."""
+    out = {}
+    for name, make in CASES.items():
+        calls = []
+        est = make().estimate(log, progress=calls.append)
+        out[name] = (est, calls)
+    return out
+
+
+@pytest.fixture(params=list(CASES), ids=list(CASES))
+def name(request):
+    return request.param
+
+
+def _true_track(log, t):
+    tr = log.truth.track
+    return np.stack(
+        [np.interp(t, tr.time_s, getattr(tr, c)) for c in ("east_m", "north_m", "depth_m")], 1
+    )
+
+
+def _assert_psd(cov, what):
+    cov = np.asarray(cov)
+    if cov.size == 0:
+        return
+    assert np.all(np.isfinite(cov)), what
+    assert_allclose(
+        cov, np.swapaxes(cov, -1, -2), rtol=0, atol=1e-9 * np.abs(cov).max(), err_msg=what
+    )
+    eig = np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, -1, -2)))
+    scale = np.abs(cov).reshape(cov.shape[0], -1).max(axis=1)
+    assert np.all(eig.min(axis=-1) >= -1e-9 * scale), what
+
+
+def test_log_is_the_seed_case(log):
+    assert len(log.pings) == 40
+    assert set(log.detections.detection_id.tolist()) == {0}
+
+
+def test_implements_the_protocol(name):
+    est = CASES[name]()
+    assert isinstance(est, Estimator)
+    assert est.name == name
+
+
+def test_returns_products_at_the_log_ping_times(name, log, results):
+    est, calls = results[name]
+    assert est.method == name
+    assert_array_equal(est.time_s, log.pings.time_s)
+    assert np.all(np.isfinite(est.position_m))
+    assert np.all(np.isfinite(est.bias_mps))
+    assert est.contact_id.tolist() == [0]
+    assert np.all(np.isfinite(est.contact_m))
+    assert est.ssp_speed_mps.shape == (1, est.ssp_depth_m.size)
+    assert est.eof_coefficients.shape[0] == 1
+    assert est.eof_coefficients.shape[1] >= 1
+    assert np.all(np.isfinite(est.latency_s))
+    assert np.all(est.latency_s > 0)
+    assert calls == [1] * len(log.pings)
+
+
+def test_covariances_are_symmetric_psd(name, results):
+    est, _ = results[name]
+    _assert_psd(est.position_cov_m2, "position")
+    _assert_psd(est.bias_cov, "bias")
+    _assert_psd(est.contact_cov_m2, "contact")
+    _assert_psd(est.eof_cov, "eof")
+    assert np.all(np.isfinite(est.ssp_sigma_mps))
+    assert np.all(est.ssp_sigma_mps >= 0)
+
+
+def test_reads_no_truth_and_is_deterministic(name, log, results):
+    """A second run on the log stripped of its truth gives the same numbers."""
+    est, _ = results[name]
+    again = CASES[name]().estimate(log.without_truth())
+    for field in (
+        "position_m",
+        "position_cov_m2",
+        "bias_mps",
+        "contact_m",
+        "contact_cov_m2",
+        "eof_coefficients",
+    ):
+        assert_allclose(
+            getattr(again, field), getattr(est, field), rtol=1e-9, atol=1e-12, err_msg=field
+        )
+
+
+def test_bad_config_names_the_field(name):
+    config_type, field, value = BAD[name]
+    build = Smoother if name == "isam2" else (lambda config: config)
+    with pytest.raises(ValueError, match=field):
+        build(config_type(**{field: value}))
+
+
+def test_errors_are_consistent_with_the_covariance(name, log, results):
+    """Position error inside the 99.9 % χ²(3) bound at every ping (one fix of σ 4 m
+    dominates the error); the contact lies within 60 m horizontally of the truth."""
+    est, _ = results[name]
+    err = est.position_m - _true_track(log, est.time_s)
+    d2 = np.einsum("ki,kij,kj->k", err, np.linalg.inv(est.position_cov_m2), err)
+    assert np.all(d2 < 16.27), d2
+    truth = log.truth.contacts
+    e = est.contact_m[0, :2] - [truth.east_m[0], truth.north_m[0]]
+    assert np.hypot(*e) < 60.0
+
+
+def test_fastslam_seed_matters(log, results):
+    """Different seeds give different particle clouds (the RNG is the config's)."""
+    est, _ = results["fastslam"]
+    other = FastSlam(FastSlamConfig(n_particles=30, seed=8)).estimate(log)
+    assert not np.allclose(other.position_m[:, :2], est.position_m[:, :2], rtol=0, atol=1e-6)
+
+
+def test_make_estimator_and_shared_config():
+    est = make_estimator("abe-ekf", accel_noise_mps2=0.02)
+    assert est.config.accel_noise_mps2 == 0.02
+    with pytest.raises(ValueError, match="no option 'particles'"):
+        make_estimator("fastslam", particles=3)
+    with pytest.raises(ValueError, match="unknown estimator"):
+        make_estimator("kalman")
+    smoother = dataclasses.replace(SmootherConfig(), n_eof_modes=2, fix_resets_bias=False)
+    assert baseline_config("fastslam", smoother).n_eof_modes == 2
+    imm = baseline_config("imm", smoother)
+    assert imm.ekf.n_eof_modes == 2
+    assert imm.ekf.fix_resets_bias is False

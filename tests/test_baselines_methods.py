@@ -1,0 +1,501 @@
+"""Method-specific checks of the baselines: EKF algebra, IMM mixing and modes, FastSLAM weights.
+
+Each test compares with an independent computation (the standard Kalman
+form, batch least squares, a hand-worked mixing step, resampling counts
+against N·w) or with the truth of a simulated preset.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from graphslam.backend.metrics import dead_reckoning_estimate
+from graphslam.baselines.common import joseph_update
+from graphslam.baselines.ekf import (
+    N_PLATFORM,
+    AbeEkf,
+    EkfConfig,
+    FilterState,
+    predict_state,
+    transition,
+)
+from graphslam.baselines.fastslam import (
+    FastSlam,
+    FastSlamConfig,
+    effective_sample_size,
+    low_variance_resample,
+    normalize_log_weights,
+    proposal_update,
+)
+from graphslam.baselines.imm import Imm, ImmConfig, mixing_probabilities
+from scenarios.config import PRESET_DIR, parse_scenario
+
+NO_FAN = "[sensors.fls]\nfan_n_bearings = 0\nfan_n_ranges = 0\n"
+
+
+def _random_spd(rng, n, scale=1.0):
+    a = rng.standard_normal((n, n))
+    return scale * (a @ a.T + n * np.eye(n))
+
+
+# ---------------------------------------------------------------------------
+# EKF
+# ---------------------------------------------------------------------------
+
+
+def test_joseph_form_equals_the_standard_form_on_a_small_problem():
+    rng = np.random.default_rng(1)
+    P = _random_spd(rng, 4)
+    H = rng.standard_normal((2, 4))
+    R = _random_spd(rng, 2, 0.1)
+    x = rng.standard_normal(4)
+    nu = rng.standard_normal(2)
+    x_j, P_j, nis, ll = joseph_update(x, P, nu, H, R)
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    assert_allclose(x_j, x + K @ nu, rtol=1e-12, atol=1e-12)
+    assert_allclose(P_j, (np.eye(4) - K @ H) @ P, rtol=1e-10, atol=1e-12)
+    assert nis == pytest.approx(nu @ np.linalg.solve(S, nu), rel=1e-12)
+    expected_ll = -0.5 * (nis + np.log(np.linalg.det(2 * np.pi * S)))
+    assert ll == pytest.approx(expected_ll, rel=1e-12)
+
+
+def test_joseph_form_keeps_the_covariance_psd_under_ill_conditioning():
+    """Loose prior (1e4 m σ) against a sensor a million times tighter, updated 200 times."""
+    rng = np.random.default_rng(2)
+    n = 6
+    P = np.diag([1e8, 1e8, 1.0, 1e-2, 1e4, 1e-4])
+    x = np.zeros(n)
+    for _ in range(200):
+        H = rng.standard_normal((1, n)) * np.array([1, 1e-3, 1, 1e2, 1, 1e3])
+        x, P, _, _ = joseph_update(x, P, np.array([0.1]), H, np.array([[1e-8]]))
+        assert_allclose(P, P.T, rtol=0, atol=0)
+        assert np.linalg.eigvalsh(P).min() >= -1e-9 * np.abs(P).max()
+
+
+def test_filter_equals_batch_least_squares_on_a_linear_gaussian_toy():
+    """The ABE prediction (constant turn, white acceleration, β walk) and Joseph updates
+    with INS-like (v + β) and position measurements: the filter's final mean and
+    covariance equal the batch least-squares solution over the whole trajectory."""
+    rng = np.random.default_rng(3)
+    n, steps, dt, w = N_PLATFORM, 12, 1.5, np.radians(1.5)
+    q, qv, rw = 0.05, 0.02, 0.01
+    x0 = np.array([10.0, -5.0, 40.0, 1.0, 2.0, 0.0, 0.03, -0.02])
+    P0 = np.diag([16.0, 16.0, 0.01, 0.25, 0.25, 0.25, 0.0025, 0.0025])
+    # The process noise the filter adds, read back from predict_state on a zero covariance.
+    probe = FilterState(np.zeros(n), np.zeros((n, n)), 0, [])
+    predict_state(
+        probe, dt, w, accel_noise_mps2=q, vertical_accel_noise_mps2=qv, bias_random_walk=rw
+    )
+    Q = probe.P.copy()
+    F = transition(dt, w)
+    H_ins = np.zeros((3, n))
+    H_ins[:, 3:6] = np.eye(3)
+    H_ins[0, 6] = H_ins[1, 7] = 1.0
+    H_pos = np.eye(n)[:3]
+    R_ins, R_pos = np.eye(3) * 1e-4, np.diag([4.0, 4.0, 0.01])
+    # Simulate and filter.
+    truth = x0 + rng.multivariate_normal(np.zeros(n), P0)
+    state = FilterState(x0.copy(), P0.copy(), 0, [])
+    meas = []
+    for _k in range(steps):
+        truth = F @ truth + rng.multivariate_normal(np.zeros(n), Q)
+        predict_state(
+            state, dt, w, accel_noise_mps2=q, vertical_accel_noise_mps2=qv, bias_random_walk=rw
+        )
+        z_ins = H_ins @ truth + rng.multivariate_normal(np.zeros(3), R_ins)
+        z_pos = H_pos @ truth + rng.multivariate_normal(np.zeros(3), R_pos)
+        state.x, state.P, _, _ = joseph_update(
+            state.x, state.P, z_ins - H_ins @ state.x, H_ins, R_ins
+        )
+        state.x, state.P, _, _ = joseph_update(
+            state.x, state.P, z_pos - H_pos @ state.x, H_pos, R_pos
+        )
+        meas.append((z_ins, z_pos))
+    # Batch least squares over x_0 .. x_steps (information form, whitened rows).
+    m = (steps + 1) * n
+    rows, rhs = [], []
+
+    def add(blocks, b, cov):
+        w_ = np.linalg.inv(np.linalg.cholesky(cov))
+        row = np.zeros((cov.shape[0], m))
+        for i, a in blocks:
+            row[:, i * n : (i + 1) * n] = a
+        rows.append(w_ @ row)
+        rhs.append(w_ @ b)
+
+    add([(0, np.eye(n))], x0, P0)
+    for k, (z_ins, z_pos) in enumerate(meas, start=1):
+        add([(k, np.eye(n)), (k - 1, -F)], np.zeros(n), Q + 1e-12 * np.eye(n))
+        add([(k, H_ins)], z_ins, R_ins)
+        add([(k, H_pos)], z_pos, R_pos)
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    info = A.T @ A
+    sol = np.linalg.solve(info, A.T @ b)
+    cov = np.linalg.inv(info)
+    last = slice(steps * n, (steps + 1) * n)
+    assert_allclose(state.x, sol[last], rtol=0, atol=1e-6)
+    assert_allclose(state.P, cov[last, last], rtol=1e-5, atol=1e-10)
+
+
+def test_transition_follows_the_turn_exactly():
+    """Velocity (east, north) of 2.5 m/s heading north, turning right at 1.5 deg/s for 60 s:
+    heading 90°, the arc's chord puts the vehicle at (R, R) with R = v/ω."""
+    w = np.radians(1.5)
+    F = transition(60.0, w)
+    x = F @ np.array([0, 0, 0, 0.0, 2.5, 0, 0, 0])
+    r = 2.5 / w
+    assert_allclose(x[:2], [r, r], rtol=1e-12)
+    assert_allclose(x[3:5], [2.5, 0.0], atol=1e-12)
+    assert_allclose(transition(2.0, 0.0)[0, 3], 2.0)
+
+
+# ---------------------------------------------------------------------------
+# IMM
+# ---------------------------------------------------------------------------
+
+
+def test_transition_matrix_is_row_stochastic_from_now_to_next():
+    T = ImmConfig(stay_probability=0.9).transition_matrix()
+    assert_allclose(T.sum(axis=1), 1.0, rtol=0, atol=1e-15)
+    # Convention: all mass in model 1 now -> next-step probabilities are row 1.
+    c_bar, _ = mixing_probabilities(T, np.array([0.0, 1.0, 0.0]))
+    assert_allclose(c_bar, T[1], rtol=0, atol=1e-15)
+    assert_allclose(c_bar, [0.05, 0.9, 0.05], rtol=0, atol=1e-15)
+    # A column-stochastic matrix whose rows do not sum to 1 is refused.
+    cols = ((0.9, 0.5), (0.1, 0.5))
+    with pytest.raises(ValueError, match="transition rows sum"):
+        ImmConfig(turn_rates_deg_s=(0.0, 1.5), transition=cols)
+
+
+def test_mixing_probabilities_against_a_hand_computation():
+    T = np.array([[0.9, 0.1], [0.3, 0.7]])
+    mu = np.array([0.6, 0.4])
+    c_bar, mix = mixing_probabilities(T, mu)
+    # c̄_0 = 0.9·0.6 + 0.3·0.4 = 0.66; c̄_1 = 0.1·0.6 + 0.7·0.4 = 0.34.
+    assert_allclose(c_bar, [0.66, 0.34], rtol=1e-14)
+    # μ_{i|j} = T[i, j] μ_i / c̄_j: 0.54/0.66, 0.12/0.66; 0.06/0.34, 0.28/0.34.
+    assert_allclose(mix, [[0.54 / 0.66, 0.06 / 0.34], [0.12 / 0.66, 0.28 / 0.34]], rtol=1e-14)
+    assert_allclose(mix.sum(axis=0), 1.0, rtol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def manoeuvre_log():
+    """seed-5.1-manoeuvre with its legs shortened to 30 s: straight, right 90°, straight,
+    left 120°, straight at 1.5 deg/s (the preset's turns, 154 pings)."""
+    text = (PRESET_DIR / "seed-5.1-manoeuvre.toml").read_text()
+    text = text.replace(
+        "leg_durations_s = [150.0, 150.0, 150.0]", "leg_durations_s = [30.0, 30.0, 30.0]"
+    )
+    text = text.replace("[sensors.navfix]", NO_FAN + "\n[sensors.navfix]")
+    return parse_scenario(text, source="seed-5.1-short.toml").simulate()
+
+
+def test_imm_mode_probability_follows_the_turns(manoeuvre_log):
+    log = manoeuvre_log
+    est = Imm(ImmConfig(ekf=EkfConfig(use_sonar=False, accel_noise_mps2=0.01))).estimate(log)
+    mu = est.info["mode_probability"]
+    assert est.info["models"] == ["straight", "left 1.5 deg/s", "right 1.5 deg/s"]
+    assert_allclose(mu.sum(axis=1), 1.0, rtol=1e-12)
+    tr = log.truth.track
+    rate = np.degrees(np.gradient(np.unwrap(tr.heading_rad), tr.time_s))
+    # Pings in the middle of a turn / of a straight leg (true rate steady for ±6 s).
+    t = est.time_s
+    window = [np.interp(t + s, tr.time_s, rate) for s in (-6.0, -3.0, 0.0)]
+    right = np.all(np.array(window) > 1.3, axis=0)
+    left = np.all(np.array(window) < -1.3, axis=0)
+    straight = np.all(np.abs(np.array(window)) < 0.1, axis=0) & (t > 10.0)
+    assert right.sum() > 20
+    assert left.sum() > 30
+    assert straight.sum() > 40
+    assert np.mean(mu[right, 2] > 0.9) > 0.95
+    assert np.mean(mu[left, 1] > 0.9) > 0.95
+    assert np.mean(mu[straight, 0] > 0.9) > 0.95
+
+
+def test_imm_beats_the_tight_straight_model_through_the_turns(manoeuvre_log):
+    """The seed's reason for the IMM: one constant-velocity EKF tuned for straight legs
+    lags in a turn and puts the manoeuvre into β; the IMM with the same tuning does not."""
+    log = manoeuvre_log
+    cfg = EkfConfig(use_sonar=False, accel_noise_mps2=0.01)
+    ekf = AbeEkf(cfg).estimate(log)
+    imm = Imm(ImmConfig(ekf=cfg)).estimate(log)
+    tr = log.truth.track
+
+    def rmse(est):
+        e = est.position_m[:, :2] - np.column_stack(
+            [
+                np.interp(est.time_s, tr.time_s, tr.east_m),
+                np.interp(est.time_s, tr.time_s, tr.north_m),
+            ]
+        )
+        return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+    assert rmse(imm) < 0.2 * rmse(ekf)
+
+
+# ---------------------------------------------------------------------------
+# FastSLAM
+# ---------------------------------------------------------------------------
+
+
+def test_low_variance_resampling_gives_floor_or_ceil_of_n_w_copies():
+    rng = np.random.default_rng(4)
+    n = 50
+    for _ in range(200):
+        w = rng.dirichlet(np.full(n, 0.3))
+        idx = low_variance_resample(np.log(w), rng)
+        counts = np.bincount(idx, minlength=n)
+        assert counts.sum() == n
+        assert np.all(np.abs(counts - n * w) < 1.0 + 1e-9)
+    # Over many draws the mean count is N w_i (unbiased).
+    w = rng.dirichlet(np.ones(8))
+    mean = np.mean(
+        [np.bincount(low_variance_resample(np.log(w), rng), minlength=8) for _ in range(4000)],
+        axis=0,
+    )
+    assert_allclose(mean, 8 * w, rtol=0, atol=0.03)
+
+
+def test_log_weight_normalisation_with_extreme_values():
+    lw = normalize_log_weights([-1e6, 0.0, -1e6 - 3.0, 700.0])
+    assert np.all(np.isfinite(lw))
+    assert np.exp(lw).sum() == pytest.approx(1.0, abs=1e-15)
+    assert np.exp(lw)[3] == pytest.approx(1.0, abs=1e-15)
+    big = normalize_log_weights([1e308, 1e308])
+    assert_allclose(np.exp(big), [0.5, 0.5], rtol=1e-15)
+    assert_allclose(np.exp(normalize_log_weights([-np.inf, -np.inf])), [0.5, 0.5])
+    mixed = normalize_log_weights([-np.inf, np.log(3.0), np.log(1.0)])
+    assert_allclose(np.exp(mixed), [0.0, 0.75, 0.25], rtol=1e-14)
+
+
+def test_effective_sample_size():
+    assert effective_sample_size(np.zeros(40)) == pytest.approx(40.0, rel=1e-14)
+    assert effective_sample_size([0.0, -1e9, -1e9]) == pytest.approx(1.0, rel=1e-14)
+    # w = (1/2, 1/4, 1/4): 1 / (1/4 + 1/16 + 1/16) = 8/3.
+    assert effective_sample_size(np.log([0.5, 0.25, 0.25])) == pytest.approx(8 / 3, rel=1e-14)
+
+
+@pytest.fixture(scope="module")
+def revisit_log():
+    text = (PRESET_DIR / "seed-5.2-revisit.toml").read_text() + "\n" + NO_FAN
+    return parse_scenario(text, source="seed-5.2-nofan.toml").simulate()
+
+
+def _final_horizontal_error(log, position_m, t):
+    tr = log.truth.track
+    e = position_m[-1, 0] - np.interp(t[-1], tr.time_s, tr.east_m)
+    n = position_m[-1, 1] - np.interp(t[-1], tr.time_s, tr.north_m)
+    return float(np.hypot(e, n))
+
+
+def test_fastslam_corrects_the_drift_on_the_revisit(revisit_log):
+    """seed-5.2 acceptance: after the loop back over the 12 contacts the end-of-run position
+    error of FastSLAM (20 particles, seed 0) is well below dead reckoning's."""
+    log = revisit_log
+    est = FastSlam(FastSlamConfig(n_particles=20, seed=0)).estimate(log)
+    dr = dead_reckoning_estimate(log.without_truth())
+    err_fs = _final_horizontal_error(log, est.position_m, est.time_s)
+    err_path = _final_horizontal_error(log, est.info["best_path_m"], est.time_s)
+    err_dr = _final_horizontal_error(log, dr.position_m, dr.time_s)
+    assert err_dr > 25.0  # the drift is there to correct
+    assert err_fs < 0.5 * err_dr
+    assert err_path < 0.5 * err_dr
+    assert sorted(est.contact_id.tolist()) == list(range(12))  # false alarms pruned
+    assert est.info["resamplings"] > 0
+
+
+@pytest.fixture(scope="module")
+def nav_log():
+    text = (PRESET_DIR / "seed-4.1-nav-correction.toml").read_text()
+    text = text.replace("[sensors.fls]", NO_FAN)
+    return parse_scenario(text, source="seed-4.1-nofan.toml").simulate()
+
+
+def test_ekf_contact_history_is_the_online_estimate(nav_log):
+    """The contact after ping n in ``info`` equals the final contact of a run on the first n
+    pings (what the pings-to-Order-1a benchmark relies on)."""
+    import dataclasses
+
+    log = nav_log
+    full = AbeEkf().estimate(log)
+    n = 12
+    short = dataclasses.replace(
+        log,
+        pings=log.pings.select(np.arange(n)),
+        detections=log.detections.select(log.detections.ping_index < n),
+        fan=log.fan.select(log.fan.ping_index < n),
+    )
+    part = AbeEkf().estimate(short)
+    assert_allclose(full.info["contact_history_m"][n - 1, 0], part.contact_m[0], rtol=0, atol=1e-9)
+    assert_allclose(
+        full.info["contact_history_sigma_m"][n - 1, 0],
+        np.sqrt(np.diag(part.contact_cov_m2[0])),
+        rtol=1e-9,
+    )
+    assert_allclose(full.position_m[:n], part.position_m, rtol=0, atol=1e-9)
+    # NIS is reported for every sonar update; its mean is of the order of its 3 dof.
+    assert full.info["nis"].size == full.info["sonar_updates"] + full.info["sonar_rejected"]
+    assert 0.3 < np.mean(full.info["nis"]) < 10.0
+
+
+def test_fastslam2_proposal_step_is_the_kalman_posterior_of_the_pose():
+    """One proposal step from the motion prior equals the Kalman update of the pose offset,
+    its weight the predictive likelihood; two steps equal one stacked update."""
+    rng = np.random.default_rng(5)
+    m = 4
+    sm = np.array([_random_spd(rng, 2, 0.01) for _ in range(m)])
+    hx = rng.standard_normal((m, 3, 2))
+    S = np.array([_random_spd(rng, 3, 0.1) for _ in range(m)])
+    nu = rng.standard_normal((m, 3))
+    info, vec, ll, _ = proposal_update(np.linalg.inv(sm), np.zeros((m, 2)), hx, S, nu)
+    for i in range(m):
+        st = hx[i] @ sm[i] @ hx[i].T + S[i]
+        gain = sm[i] @ hx[i].T @ np.linalg.inv(st)
+        assert_allclose(np.linalg.solve(info[i], vec[i]), gain @ nu[i], rtol=1e-10)
+        assert_allclose(np.linalg.inv(info[i]), (np.eye(2) - gain @ hx[i]) @ sm[i], rtol=1e-10)
+        expected = -0.5 * (
+            nu[i] @ np.linalg.solve(st, nu[i]) + np.log(np.linalg.det(2 * np.pi * st))
+        )
+        assert ll[i] == pytest.approx(expected, rel=1e-10)
+    # A second detection: sequential = stacked (6 rows, block-diagonal noise).
+    hx2, S2, nu2 = (
+        rng.standard_normal((m, 3, 2)),
+        np.array([_random_spd(rng, 3) for _ in range(m)]),
+        rng.standard_normal((m, 3)),
+    )
+    info2, vec2, ll2, _ = proposal_update(info, vec, hx2, S2, nu2)
+    for i in range(m):
+        h = np.vstack([hx[i], hx2[i]])
+        big = np.zeros((6, 6))
+        big[:3, :3], big[3:, 3:] = S[i], S2[i]
+        z = np.concatenate([nu[i], nu2[i]])
+        st = h @ sm[i] @ h.T + big
+        gain = sm[i] @ h.T @ np.linalg.inv(st)
+        assert_allclose(np.linalg.solve(info2[i], vec2[i]), gain @ z, rtol=1e-9)
+        joint = -0.5 * (z @ np.linalg.solve(st, z) + np.log(np.linalg.det(2 * np.pi * st)))
+        assert ll[i] + ll2[i] == pytest.approx(joint, rel=1e-9)
+
+
+def test_fastslam2_runs_within_its_uncertainty(nav_log):
+    log = nav_log
+    two = FastSlam(FastSlamConfig(n_particles=100, seed=1, proposal="fastslam2")).estimate(log)
+    assert two.info["proposal"] == "fastslam2"
+    tr = log.truth.track
+    true = np.column_stack(
+        [np.interp(two.time_s, tr.time_s, c) for c in (tr.east_m, tr.north_m, tr.depth_m)]
+    )
+    err = two.position_m - true
+    d2 = np.einsum("ki,kij,kj->k", err, np.linalg.inv(two.position_cov_m2), err)
+    assert np.all(d2 < 16.27)
+
+
+@pytest.mark.slow
+def test_imm_on_the_full_manoeuvre_preset_with_sonar():
+    """seed-5.1-manoeuvre as shipped (150 s legs, 20 contacts, false alarms): the turn models
+    carry the turns and the IMM beats dead reckoning at the end."""
+    text = (PRESET_DIR / "seed-5.1-manoeuvre.toml").read_text()
+    text = text.replace("[sensors.navfix]", NO_FAN + "\n[sensors.navfix]")
+    log = parse_scenario(text, source="seed-5.1-nofan.toml").simulate()
+    est = Imm().estimate(log)
+    mu = est.info["mode_probability"]
+    tr = log.truth.track
+    rate = np.degrees(np.gradient(np.unwrap(tr.heading_rad), tr.time_s))
+    window = np.array([np.interp(est.time_s + s, tr.time_s, rate) for s in (-6.0, -3.0, 0.0)])
+    right = np.all(window > 1.3, axis=0)
+    left = np.all(window < -1.3, axis=0)
+    assert np.mean(mu[right, 2] > 0.9) > 0.9
+    assert np.mean(mu[left, 1] > 0.9) > 0.9
+    dr = dead_reckoning_estimate(log.without_truth())
+    assert _final_horizontal_error(log, est.position_m, est.time_s) < _final_horizontal_error(
+        log, dr.position_m, dr.time_s
+    )
+
+
+@pytest.mark.slow
+def test_fastslam2_corrects_the_drift_on_the_revisit(revisit_log):
+    log = revisit_log
+    est = FastSlam(FastSlamConfig(n_particles=50, seed=0, proposal="fastslam2")).estimate(log)
+    dr = dead_reckoning_estimate(log.without_truth())
+    err_dr = _final_horizontal_error(log, dr.position_m, dr.time_s)
+    assert _final_horizontal_error(log, est.position_m, est.time_s) < 0.5 * err_dr
+
+
+UNLABELLED = """
+[scenario]
+name = "uniform-summer-unlabelled"
+seed = 5
+[world]
+kind = "uniform"
+depth_m = [0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250]
+speed_mps = [1540, 1539, 1535, 1525, 1515, 1508, 1504, 1502, 1500, 1499, 1499]
+seabed_m = 200.0
+contacts_east_m = [500.0, 800.0]
+contacts_north_m = [-150.0, 80.0]
+[trajectory]
+kind = "straight"
+heading_deg = 90.0
+duration_s = 21.0
+depth_m = 60.0
+[sensors.fls]
+false_alarm_rate_per_ping = 0.5
+reports_track_ids = false
+fan_n_bearings = 0
+fan_n_ranges = 0
+[sensors.ins]
+initial_bias_east_mps = 0.05
+initial_bias_north_mps = -0.05
+"""
+
+
+@pytest.mark.parametrize(
+    "estimator",
+    [
+        pytest.param(
+            lambda: AbeEkf(
+                EkfConfig(fixed_profile=True, fix_resets_bias=False, initial_bias_sigma_mps=0.2)
+            ),
+            id="abe-ekf",
+        ),
+        pytest.param(
+            lambda: FastSlam(
+                FastSlamConfig(
+                    n_particles=50,
+                    fixed_profile=True,
+                    fix_resets_bias=False,
+                    initial_bias_sigma_mps=0.2,
+                )
+            ),
+            id="fastslam",
+        ),
+    ],
+)
+def test_association_without_track_ids_starts_exactly_the_real_contacts(estimator):
+    """No track ids, 0.5 false alarms per ping, the true profile: gating associates the
+    detections, and only the two real contacts survive (false alarms are not confirmed)."""
+    from graphslam.baselines.common import NEW_CONTACT_ID
+
+    log = parse_scenario(UNLABELLED, source="unlabelled.toml").simulate()
+    assert np.all(log.detections.detection_id == -1)
+    assert np.sum(log.truth.association.contact_id < 0) > 0
+    est = estimator().estimate(log)
+    assert len(est.contact_id) == 2
+    assert np.all(est.contact_id >= NEW_CONTACT_ID)
+    truth = log.truth.contacts
+    true_xy = np.column_stack([truth.east_m, truth.north_m])
+    for pos in est.contact_m:
+        assert np.min(np.linalg.norm(true_xy - pos[:2], axis=1)) < 10.0
+
+
+def test_tentative_contacts_confirm_on_the_second_hit_and_forget_stale_ones():
+    from graphslam.baselines.common import TentativeContacts
+
+    t = TentativeContacts(radius_m=40.0, hits=2, window_pings=3)
+    assert not t.hit(0, np.array([500.0, 0.0, 100.0]))
+    assert not t.hit(0, np.array([0.0, 0.0, 100.0]))  # another place
+    assert t.hit(1, np.array([10.0, 5.0, 101.0]))  # confirms the second one
+    assert len(t.items) == 1
+    assert not t.hit(9, np.array([505.0, 0.0, 100.0]))  # the second went stale: starts anew
+    assert len(t.items) == 1
