@@ -35,6 +35,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_eigenrays.py
+	$(BIN)/python benchmarks/bench_smoother.py --pings 100 --batch-sizes 300
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -24,7 +24,7 @@ import numpy as np
 
 from factors.keys import A, L, X
 from graphslam.acoustics import EOFBasis, SoundSpeedProfile
-from graphslam.acoustics.measurement import predict_fls, wrap_angle
+from graphslam.acoustics.measurement import predict_fls_single, wrap_angle
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,14 +89,8 @@ class FlsArrival:
         return np.array([self.sigma_time_s, self.sigma_elevation_rad, self.sigma_bearing_rad])
 
 
-def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
-    """Residual (predicted - measured) and Jacobians (sonar, contact, coefficients).
-
-    Returns ``(error (3,), H_sonar (3,3), H_contact (3,3), H_coeff (3,k), ok)``; with
-    ``ok`` False (no eigenray, or a point outside the profile) everything is zero.
-    """
-    k = model.n_coefficients
-    zeros = (np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, k)))
+def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
+    """The prediction on the hinted branch and d(node speeds)/d(coefficients); None if none."""
     ssp = model.profile(coefficients)
     speed_jac = model.speed_jacobian()
     sonar = np.asarray(sonar, dtype=float)
@@ -109,23 +103,34 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
         ssp = ssp.extended_to(deepest + 1.0)
         speed_jac = np.vstack([speed_jac, speed_jac[-1:]])
     if not (ssp.top_m <= sonar[2] and ssp.top_m <= contact[2]):
-        return (*zeros, False)
-    pred = predict_fls(
+        return None
+    # The compiled one-contact path of predict_fls (same search and branch choice).
+    pred = predict_fls_single(
         ssp,
-        sonar_east_m=sonar[0],
-        sonar_north_m=sonar[1],
-        sonar_depth_m=sonar[2],
+        sonar=sonar,
         heading_rad=arrival.heading_rad,
-        contact_east_m=[contact[0]],
-        contact_north_m=[contact[1]],
-        contact_depth_m=[contact[2]],
-        elevation_hint_rad=[arrival.elevation_rad],
-        two_way_time_hint_s=[arrival.two_way_time_s],
+        contact=contact,
+        elevation_hint_rad=arrival.elevation_rad,
+        two_way_time_hint_s=arrival.two_way_time_s,
         hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
         bottom_depth_m=max(contact[2], sonar[2]),
     )
     if not np.isfinite(pred.two_way_time_s[0]):
-        return (*zeros, False)
+        return None
+    return pred, speed_jac
+
+
+def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
+    """Residual (predicted - measured) and Jacobians (sonar, contact, coefficients).
+
+    Returns ``(error (3,), H_sonar (3,3), H_contact (3,3), H_coeff (3,k), ok)``; with
+    ``ok`` False (no eigenray, or a point outside the profile) everything is zero.
+    """
+    k = model.n_coefficients
+    found = _predict(arrival, model, sonar, contact, coefficients)
+    if found is None:
+        return np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, k)), False
+    pred, speed_jac = found
     err = np.array(
         [
             pred.two_way_time_s[0] - arrival.two_way_time_s,
@@ -137,6 +142,30 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
     return err, pred.d_sonar[0].copy(), pred.d_contact[0].copy(), h_coeff, True
 
 
+def representation_covariance(
+    arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None
+) -> np.ndarray | None:
+    """What the EOF model's representation error does to (τ, θ, φ): J Σ_r Jᵀ, (3, 3).
+
+    ``J`` is d(τ, θ, φ)/d(node speeds) of the eigenray at the given point and
+    Σ_r the basis' :attr:`~graphslam.acoustics.EOFBasis.residual_cov_m2s2`
+    (continued like the profile below its last node). None without an EOF
+    basis or an eigenray there.
+    """
+    if model.basis is None:
+        return None
+    found = _predict(arrival, model, sonar, contact, coefficients)
+    if found is None:
+        return None
+    pred, _ = found
+    cov = model.basis.residual_cov_m2s2
+    j = pred.d_speed[0]
+    if j.shape[1] > cov.shape[0]:
+        # The extra node below the grid repeats the last one.
+        j = np.hstack([j[:, : cov.shape[0] - 1], j[:, cov.shape[0] - 1 :].sum(axis=1)[:, None]])
+    return j @ cov @ j.T
+
+
 def acoustic_factor(
     k: int,
     j: int,
@@ -146,13 +175,20 @@ def acoustic_factor(
     epoch: int = 0,
     huber_k: float | None = None,
     stats: FactorStats | None = None,
+    extra_cov: np.ndarray | None = None,
 ) -> gtsam.CustomFactor:
     """The FLS factor on X(k), L(j) (and A(epoch) when the model has EOFs).
 
     ``huber_k`` (in σ units) makes it robust against false alarms and
-    outliers (``noiseModel.Robust`` with a Huber kernel).
+    outliers (``noiseModel.Robust`` with a Huber kernel). ``extra_cov``
+    (3, 3) is added to the sonar's noise covariance (e.g. the
+    :func:`representation_covariance` of the SSP model).
     """
-    noise = gtsam.noiseModel.Diagonal.Sigmas(arrival.noise_sigmas())
+    if extra_cov is None:
+        noise = gtsam.noiseModel.Diagonal.Sigmas(arrival.noise_sigmas())
+    else:
+        cov = np.diag(arrival.noise_sigmas() ** 2) + np.asarray(extra_cov, dtype=float)
+        noise = gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T))
     if huber_k is not None:
         noise = gtsam.noiseModel.Robust.Create(
             gtsam.noiseModel.mEstimator.Huber.Create(huber_k), noise

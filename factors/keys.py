@@ -3,13 +3,15 @@
 - ``X(k)``: sonar position (east, north, depth) at ping k, a 3-vector (m);
 - ``B(k)``: INS velocity bias β (east, north) at ping k, a 2-vector (m/s);
 - ``L(j)``: bottom contact j (east, north, depth), a 3-vector (m);
-- ``A(e)``: EOF coefficients of sound speed epoch e, a k-vector (m/s).
+- ``A(e)``: EOF coefficients of sound speed epoch e, a k-vector (m/s);
+- ``S(p)``: seabed plane of patch p, (depth at the patch origin (m), slope
+  east, slope north), a 3-vector.
 
 Positions are plain vectors, not poses: the INS heading is far better than
 the sonar's bearing (0.05° against 0.3°), so headings enter the acoustic
 factor as known quantities and every variable lives in a vector space.
 """
 
-from gtsam.symbol_shorthand import A, B, L, X
+from gtsam.symbol_shorthand import A, B, L, S, X
 
-__all__ = ["A", "B", "L", "X"]
+__all__ = ["A", "B", "L", "S", "X"]

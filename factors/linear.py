@@ -13,7 +13,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.keys import A, B, L, X
+from factors.keys import A, B, L, S, X
 
 _ZERO = {3: np.zeros(3), 2: np.zeros(2)}
 
@@ -101,6 +101,17 @@ def contact_prior(j: int, position_m, sigmas_m) -> gtsam.NonlinearFactor:
     )
 
 
+def seabed_prior(
+    p: int, plane, depth_sigma_m: float = 100.0, slope_sigma: float = 0.2
+) -> gtsam.NonlinearFactor:
+    """A weak prior on a seabed patch's plane (depth at its origin, slopes east/north)."""
+    return gtsam.PriorFactorVector(
+        S(p),
+        np.asarray(plane, dtype=float),
+        gtsam.noiseModel.Diagonal.Sigmas(np.array([depth_sigma_m, slope_sigma, slope_sigma])),
+    )
+
+
 def eof_prior(e: int, prior_variance, mean=None) -> gtsam.NonlinearFactor:
     """A(e) ~ N(mean, diag(s_k²/(n-1))): the historical spread of the coefficients."""
     var = np.asarray(prior_variance, dtype=float)
@@ -113,4 +124,21 @@ def eof_random_walk(e: int, sigmas) -> gtsam.NonlinearFactor:
     s = np.asarray(sigmas, dtype=float)
     return gtsam.BetweenFactorVector(
         A(e), A(e + 1), np.zeros(s.size), gtsam.noiseModel.Diagonal.Sigmas(s)
+    )
+
+
+def eof_crossing(e: int, transfer, offset, sigmas) -> gtsam.LinearContainerFactor:
+    """A(e+1) - T A(e) - b ~ N(0, diag σ²): the profile carries over into a new EOF group.
+
+    Epoch e+1 uses another group's basis (mean c̄', modes M') than epoch e
+    (c̄, M). Its coefficients should describe the same water at the
+    crossing: projected onto the new modes, c'(z) = c(z) gives
+    a' = M' (W (c̄ + Mᵀ a) - c̄') = T a + b, with W the interpolation from
+    the old grid onto the new one; ``transfer`` T = M' W Mᵀ (k', k) and
+    ``offset`` b = M' (W c̄ - c̄') (k',). σ (k',) is the change allowed across
+    the boundary.
+    """
+    t = np.asarray(transfer, dtype=float)
+    return _linear(
+        [(A(e), -t), (A(e + 1), np.eye(t.shape[0]))], np.asarray(offset, dtype=float), sigmas
     )

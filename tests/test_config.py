@@ -35,6 +35,7 @@ def test_presets_are_listed_with_descriptions():
     assert names == sorted(
         [
             "sab-transit",
+            "sab-transit-segment",
             "seed-4.1-nav-correction",
             "seed-4.2-eof",
             "seed-5.1-manoeuvre",

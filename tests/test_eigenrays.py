@@ -303,3 +303,16 @@ def test_table_derivative_shapes():
 def test_bad_geometry_raises(kwargs, match):
     with pytest.raises(ValueError, match=match):
         eigenrays(SUMMER, **kwargs)
+
+
+@pytest.mark.parametrize("where", ["bottom", "top"])
+def test_source_on_the_last_node(where):
+    """A source on the medium's top or bottom node (e.g. a contact iterate shallower than the
+    sonar makes the sonar depth the ray floor) has no node on that side: no crash, and in an
+    isovelocity layer the straight-line answer."""
+    ssp = SoundSpeedProfile(depth_m=[0.0, 50.0], speed_mps=[1500.0, 1500.0])
+    src, tgt = (50.0, 30.0) if where == "bottom" else (0.0, 30.0)
+    tab = eigenrays_many(ssp, source_depth_m=src, target_depth_m=[tgt], range_m=[400.0])
+    assert len(tab) == 1
+    assert_allclose(tab.travel_time_s, np.hypot(400.0, tgt - src) / 1500.0, rtol=1e-12)
+    assert_allclose(tab.launch_elevation_rad, np.arctan2(src - tgt, 400.0), atol=1e-12)

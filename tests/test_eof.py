@@ -218,3 +218,40 @@ def test_basis_refuses_non_orthonormal_modes():
             explained_variance_ratio=[1.0],
             n_casts=3,
         )
+
+
+@pytest.mark.parametrize("n_modes", [1, 2, 4])
+def test_representation_error_is_the_leave_one_out_misfit(n_modes):
+    """Σ_r equals each cast's misfit by the basis of the others, recomputed independently."""
+    casts = _random_casts(11, 7)
+    basis = build_eof_basis(casts, n_modes=n_modes)
+    misfits = []
+    for i, cast in enumerate(casts):
+        others = build_eof_basis(casts[:i] + casts[i + 1 :], n_modes=min(n_modes, 5))
+        c = cast.speed(basis.depth_m)
+        misfits.append(c - others.speed(others.project(cast)))
+    misfits = np.array(misfits)
+    assert_allclose(basis.residual_cov_m2s2, misfits.T @ misfits / len(casts), atol=1e-9)
+    assert_allclose(basis.residual_sigma_mps, np.sqrt(np.mean(misfits**2, axis=0)), atol=1e-9)
+    assert basis.residual_sigma_mps.max() > 0.1  # random casts: a new one is never spanned
+
+
+def test_representation_error_vanishes_when_the_casts_share_one_shape():
+    casts = _synthetic_casts(3, 6, scale_mps=(4.0, 0.0))
+    basis = build_eof_basis(casts, n_modes=1)
+    assert basis.residual_sigma_mps.max() < 1e-9
+    two = build_eof_basis(casts[:2], n_modes=1)
+    assert not np.any(two.residual_cov_m2s2)  # two casts: nothing to leave out
+
+
+def test_residual_covariance_is_validated():
+    with pytest.raises(ValueError, match="residual_cov_m2s2 has shape"):
+        EOFBasis(
+            depth_m=[0.0, 100.0],
+            mean_mps=[1500.0, 1490.0],
+            modes=[[1.0, 0.0]],
+            singular_values=[2.0],
+            explained_variance_ratio=[1.0],
+            n_casts=5,
+            residual_cov_m2s2=np.eye(3),
+        )

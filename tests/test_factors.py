@@ -255,3 +255,33 @@ def test_multipath_branch_is_chosen_by_time_and_elevation():
     )
     assert_allclose(np.degrees(by_angle.elevation_rad[0]), 0.0056, atol=1e-3)
     assert_allclose(np.degrees(joint.elevation_rad[0]), 5.58, atol=1e-2)
+
+
+def test_odometry_noise_grows_over_an_ins_gap():
+    """Across a gap in the INS data the builder widens the odometry noise with the gap."""
+    from dataclasses import replace
+
+    from graphslam.backend.graph import GraphBuilder, SmootherConfig
+    from scenarios.config import load_scenario
+
+    log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
+    t = log.ins.time_s
+    gapped = replace(log, ins=log.ins.select(~((t > 8.5) & (t < 16.5))))
+    cfg = SmootherConfig(seabed=False, associate=False)
+
+    def odometry_sigma(lg, k):
+        b = GraphBuilder(lg, cfg)
+        values = gtsam.Values()
+        for kk in range(k + 1):
+            graph, new = b.ping(kk, values.atVector)
+            values.insert(new)
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if isinstance(f, gtsam.LinearContainerFactor) and len(f.keys()) == 3:
+                return 1.0 / np.abs(np.diag(f.linearize(values).jacobian()[0][:, 3:6])).max()
+        raise AssertionError("no odometry factor")
+
+    k = int(np.searchsorted(log.pings.time_s, 12.0))  # a ping inside the 9 s gap
+    ratio = odometry_sigma(gapped, k) / odometry_sigma(log, k)
+    # sqrt(gap / sample interval) = sqrt(9 / 1) = 3 on the white part.
+    assert 2.0 < ratio < 3.5

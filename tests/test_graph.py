@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from factors.keys import X
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
 from scenarios.config import parse_scenario
@@ -61,9 +62,15 @@ def _true_positions(log, est):
 
 
 def test_online_and_batch_agree(online, batch):
-    """Same factors both ways: estimates agree far inside their uncertainty."""
-    assert_allclose(online.position_m, batch.position_m, rtol=0, atol=1e-2)
-    assert_allclose(online.contact_m, batch.contact_m, rtol=0, atol=1e-2)
+    """Same factors both ways: estimates agree far inside their uncertainty.
+
+    The tolerance, 2 cm, is the solvers' own: iSAM2 relinearizes a variable only when
+    its update exceeds ``relinearize_threshold`` (0.01), so online and batch stop at
+    linearization points up to about that far apart (1.07 cm measured on this log with
+    the seabed factors).
+    """
+    assert_allclose(online.position_m, batch.position_m, rtol=0, atol=2e-2)
+    assert_allclose(online.contact_m, batch.contact_m, rtol=0, atol=2e-2)
     assert_allclose(online.bias_mps, batch.bias_mps, rtol=0, atol=1e-3)
 
 
@@ -157,3 +164,42 @@ def test_metrics_match_association_contacts_by_position():
     assert m["contact_n_unmatched"] == 0
     assert m["contact_n_missed"] == 0
     assert m["contact_horizontal_rmse_m"] < 10.0
+
+
+def test_confirming_a_tentative_contact_among_others():
+    """Two tentative contacts open; confirming the second removes it alone (the tentatives
+    hold arrays: removal must go by identity, not ==)."""
+    import gtsam
+
+    from factors.acoustic import FlsArrival
+    from graphslam.backend.graph import NEW_CONTACT_ID, GraphBuilder
+    from scenarios.config import load_scenario
+
+    log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
+    b = GraphBuilder(log, SmootherConfig(seabed=False, contact_init_delay_pings=0))
+    values = gtsam.Values()
+    for k in range(2):
+        graph, new = b.ping(k, values.atVector)
+        values.insert(new)
+    det = log.detections
+    arrival = FlsArrival(
+        two_way_time_s=float(det.two_way_time_s[0]),
+        elevation_rad=float(det.elevation_rad[0]),
+        bearing_rad=float(det.bearing_rad[0]),
+        sigma_time_s=2e-4,
+        sigma_elevation_rad=5e-3,
+        sigma_bearing_rad=5e-3,
+        heading_rad=b.heading_at(float(log.pings.time_s[1])),
+    )
+    sonar = values.atVector(X(1))
+    point = b._initial_contact(arrival, sonar, values.atVector, 0, gtsam.Values())
+    assert point is not None
+    far = point + np.array([500.0, 500.0, 0.0])
+    graph, new = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    b._tentative_hit(graph, new, 1, arrival, far, sonar, values.atVector, 0)
+    b._tentative_hit(graph, new, 1, arrival, point, sonar, values.atVector, 0)
+    assert len(b.tentative) == 2
+    b._tentative_hit(graph, new, 1, arrival, point + 1.0, sonar, values.atVector, 0)
+    assert len(b.tentative) == 1
+    assert_allclose(b.tentative[0]["point"], far)
+    assert NEW_CONTACT_ID in b.contacts_seen

@@ -296,13 +296,19 @@ def _table(med: _Medium, p: np.ndarray, s_src: np.ndarray, with_time: bool = Tru
         return tuple(out)
 
     # Upper vertex: nearest node above the source with p c >= 1.
+    # (argmax of an empty row raises: a source on the top or bottom node has
+    # no node on that side.)
     turn_up = pc[:, :src] >= 1.0
-    k_up = np.where(turn_up.any(axis=1), src - 1 - np.argmax(turn_up[:, ::-1], axis=1), -1)
+    k_up = np.full(p.size, -1)
+    if src > 0:
+        k_up = np.where(turn_up.any(axis=1), src - 1 - np.argmax(turn_up[:, ::-1], axis=1), -1)
     k = np.maximum(k_up, 0)
     a = vertex(k_up >= 0, np.minimum(k + 1, n - 1), k, np.minimum(k, n - 2))
     # Lower vertex: nearest node below the source with p c >= 1.
     turn_lo = pc[:, src + 1 :] >= 1.0
-    m_lo = np.where(turn_lo.any(axis=1), src + 1 + np.argmax(turn_lo, axis=1), -1)
+    m_lo = np.full(p.size, -1)
+    if src < n - 1:
+        m_lo = np.where(turn_lo.any(axis=1), src + 1 + np.argmax(turn_lo, axis=1), -1)
     m = np.maximum(m_lo, 1)
     b = vertex(m_lo >= 0, m - 1, np.minimum(m, n - 1), np.minimum(m - 1, n - 2))
     return _Table(

@@ -65,6 +65,11 @@ class EOFBasis:
         Number n of casts the basis was built from, n >= 2.
     group : str
         Name of the cast group (e.g. the region); not used in numerics.
+    residual_cov_m2s2 : array_like, shape (m, m), optional
+        Covariance of what the basis cannot represent in a new profile of
+        the group (its representation error), (m/s)²; default zero. From
+        :func:`build_eof_basis` it is the leave-one-out estimate: each cast's
+        misfit by the basis of the others.
 
     Raises
     ------
@@ -91,6 +96,7 @@ class EOFBasis:
     explained_variance_ratio: np.ndarray
     n_casts: int
     group: str = ""
+    residual_cov_m2s2: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         where = f" ({self.group})" if self.group else ""
@@ -148,6 +154,22 @@ class EOFBasis:
             values.setflags(write=False)
             object.__setattr__(self, name, values)
         object.__setattr__(self, "n_casts", int(self.n_casts))
+        if self.residual_cov_m2s2 is None:
+            cov = np.zeros((z.size, z.size))
+        else:
+            cov = np.array(self.residual_cov_m2s2, dtype=float)
+            if cov.shape != (z.size, z.size):
+                raise ValueError(
+                    f"EOFBasis{where}: residual_cov_m2s2 has shape {cov.shape}, "
+                    f"expected ({z.size}, {z.size})"
+                )
+            if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0.0):
+                raise ValueError(
+                    f"EOFBasis{where}: residual_cov_m2s2 must be finite with a "
+                    "non-negative diagonal"
+                )
+        cov.setflags(write=False)
+        object.__setattr__(self, "residual_cov_m2s2", cov)
 
     @property
     def n_modes(self) -> int:
@@ -162,6 +184,11 @@ class EOFBasis:
         coefficients, whose sample mean is zero.
         """
         return self.singular_values**2 / (self.n_casts - 1)
+
+    @property
+    def residual_sigma_mps(self) -> np.ndarray:
+        """1σ representation error at each node, m/s, shape (m,)."""
+        return np.sqrt(np.diag(self.residual_cov_m2s2))
 
     def _coefficients(self, coefficients, *, allow_batch: bool) -> np.ndarray:
         a = np.asarray(coefficients, dtype=float)
@@ -324,7 +351,31 @@ def build_eof_basis(
         explained_variance_ratio=ratio[:k],
         n_casts=n,
         group=group,
+        residual_cov_m2s2=_leave_one_out_residual_cov(speeds, k),
     )
+
+
+def _leave_one_out_residual_cov(speeds: np.ndarray, k: int) -> np.ndarray:
+    """Representation error of a new profile: each cast misfit by the others' basis.
+
+    For cast i, the mean and the first min(k, n − 2) modes of the other
+    n − 1 casts are fitted to it by least squares; the misfits r_i give
+    ``Σ r_i r_iᵀ / n``. It covers both the modes left out and the
+    variability no historical cast showed, which the kept modes' own
+    residual (zero for k = n − 1) would miss. Zero with two casts.
+    """
+    n, m = speeds.shape
+    if n < 3:
+        return np.zeros((m, m))
+    misfit = np.empty_like(speeds)
+    for i in range(n):
+        others = np.delete(speeds, i, axis=0)
+        mean = others.mean(axis=0)
+        _, _, vt = np.linalg.svd(others - mean, full_matrices=False)
+        modes = vt[: min(k, n - 2)]
+        anomaly = speeds[i] - mean
+        misfit[i] = anomaly - (anomaly @ modes.T) @ modes
+    return misfit.T @ misfit / n
 
 
 def _common_grid(casts: Sequence[SoundSpeedProfile]) -> np.ndarray:

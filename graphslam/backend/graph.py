@@ -27,19 +27,43 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import gtsam
 import numpy as np
 
 from factors import linear
-from factors.acoustic import FactorStats, FlsArrival, SspModel, acoustic_factor, velocimeter_factor
-from factors.keys import A, B, L, X
-from graphslam.acoustics import build_eof_basis
+from factors.acoustic import (
+    FactorStats,
+    FlsArrival,
+    SspModel,
+    acoustic_error,
+    acoustic_factor,
+    representation_covariance,
+    velocimeter_factor,
+)
+from factors.keys import A, B, L, S, X
+from factors.seabed import (
+    FanReturns,
+    fit_plane,
+    on_seabed_factor,
+    seabed_factor,
+    seabed_points,
+    seabed_sigmas,
+)
+from graphslam.acoustics import EOFBasis, build_eof_basis
 from graphslam.acoustics.measurement import predict_fls, wrap_angle
 from graphslam.acoustics.raytrace import invert
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.estimate import Estimate
+from graphslam.backend.journal import (
+    Journal,
+    JournalError,
+    encode_record,
+    header_record,
+    ping_record,
+)
+from graphslam.backend.screening import runtime_faults, screen
 from graphslam.missionlog import MissionLog
 
 log_ = logging.getLogger(__name__)
@@ -56,13 +80,29 @@ class SmootherConfig:
     eof_group : str or None
         Historical-cast group to build the EOF basis from [None: the group
         of the cast nearest to the start position, "watch" casts excluded].
-    n_eof_modes : int
-        EOF modes kept [3], at most n_casts - 1.
+    n_eof_modes : int or None
+        EOF modes kept, at most n_casts - 1 [None: all n_casts - 1; the
+        prior from each mode's singular value keeps weak ones small].
+    representation_error : bool
+        Add the EOF basis' representation error (its leave-one-out misfit
+        of the historical casts, :attr:`EOFBasis.residual_cov_m2s2`) to the
+        velocimeter's noise at the array depth and, propagated through the
+        eigenray, to each acoustic factor's noise [True]. Without it a
+        velocimeter of 0.02 m/s forces the truncated model through c(z_k)
+        and distorts the rest of the column.
     eof_epoch_pings : int or None
         Start a new SSP epoch every this many pings, tied to the previous
         one by a random walk [None: one epoch for the whole log].
     eof_walk_sigma_mps : float
         1σ change of each coefficient between epochs (m/s) [0.5].
+    eof_crossing : bool
+        With ``eof_group`` None: start a new epoch with the local group's EOF
+        basis where the dead-reckoned track enters another historical-cast
+        group's area (the nearest cast's group changes) [True];
+        docs/eof_crossing.md.
+    eof_crossing_sigma_mps : float
+        1σ of each new-basis coefficient about the old profile carried over
+        at a crossing (m/s) [2.0]; the new group's own prior applies too.
     fixed_profile : bool
         Do not estimate the SSP: use the basis mean as a known profile [False].
     use_velocimeter : bool
@@ -80,7 +120,7 @@ class SmootherConfig:
     factorization : str
         iSAM2 factorization, "QR" (robust to ill-conditioning) or "CHOLESKY" ["QR"].
     batch_iterations : int
-        Extra relinearizing iSAM2 passes after a batch update [10].
+        Most linearizations of the batch smoother's Levenberg-Marquardt [10].
     optimizer : str
         "dogleg" (iSAM2 with a trust region) or "gauss-newton" ["dogleg"].
     contact_prior_sigma_m : float
@@ -103,12 +143,46 @@ class SmootherConfig:
         confirm it [2] within this many pings [3].
     marginals : bool
         Compute marginal covariances of every variable [True].
+    contact_init_delay_pings : int
+        A new contact waits this many pings before it is placed by inverting
+        its latest detection with the SSP estimate of then [2]: the seabed
+        factors of the first pings have corrected the historical profile by
+        then, and a contact placed with the wrong profile can sit on the
+        wrong ray family (a near-surface point for a refracted arrival) from
+        which the solver does not return. 0: place it at once.
+    contact_on_seabed_sigma_m : float or None
+        Contacts are bottom objects: a factor ties each to the seabed plane
+        of its patch with this 1σ (m; object height and roughness), and a new
+        contact starts on the seabed estimate [5.0]. None: contacts anywhere
+        in the water column, placed by inversion alone.
+    seabed : bool
+        Add the seabed factors (:mod:`factors.seabed`): each ping's FLS
+        bottom returns must lie on the local seabed plane, estimated per
+        patch [True]. They make the SSP observable from the bottom itself
+        (a wrong profile bends the inverted seabed).
+    seabed_patch_m : float
+        Side of the square seabed patches, each its own plane (m) [3000];
+        the grid of patches is centred on the first ping's fan.
+    seabed_roughness_m : float
+        1σ of the seabed about its patch plane (m) [4.0]: twice the simulated
+        worlds' 2 m RMS, because that roughness is correlated over hundreds of
+        metres and consecutive fans see it again (seed-4.1 seeds 41 and 1-5:
+        contact depth error within 2σ on 4 of 6 with 4 m; on 3 of the 4 tried
+        with 2 m).
+    seabed_returns_per_ping : int
+        Bottom returns used per ping, spread evenly over the fan [32].
+    seabed_every_pings : int
+        Use the fan of every n-th ping [2]: consecutive fans see nearly the
+        same seabed, whose roughness is correlated over hundreds of metres.
     """
 
     eof_group: str | None = None
-    n_eof_modes: int = 3
+    n_eof_modes: int | None = None
+    representation_error: bool = True
     eof_epoch_pings: int | None = None
     eof_walk_sigma_mps: float = 0.5
+    eof_crossing: bool = True
+    eof_crossing_sigma_mps: float = 2.0
     fixed_profile: bool = False
     use_velocimeter: bool = True
     huber_k: float | None = 3.0
@@ -127,6 +201,13 @@ class SmootherConfig:
     tentative_radius_m: float = 40.0
     confirm_hits: int = 2
     confirm_window_pings: int = 3
+    contact_init_delay_pings: int = 2
+    contact_on_seabed_sigma_m: float | None = 5.0
+    seabed: bool = True
+    seabed_patch_m: float = 3000.0
+    seabed_roughness_m: float = 4.0
+    seabed_returns_per_ping: int = 32
+    seabed_every_pings: int = 2
 
 
 def _sensor(log: MissionLog, sensor: str, key: str, default: float) -> float:
@@ -158,11 +239,26 @@ def build_ssp_model(
         raise ValueError(f"no historical cast in group '{group}'")
     if len(profiles) < 2:
         return SspModel.fixed(profiles[0]), group
-    n_modes = min(config.n_eof_modes, len(profiles) - 1)
+    n_modes = len(profiles) - 1
+    if config.n_eof_modes is not None:
+        n_modes = min(config.n_eof_modes, n_modes)
     basis = build_eof_basis(profiles, n_modes=n_modes, group=group)
     if config.fixed_profile:
         return SspModel.fixed(basis.profile(np.zeros(basis.n_modes))), group
     return SspModel.eof(basis), group
+
+
+def _eof_transfer(old: EOFBasis, new: EOFBasis) -> tuple[np.ndarray, np.ndarray]:
+    """(T, b) with a_new = T a_old + b: a profile of the old basis projected onto the new one.
+
+    The old profile is evaluated on the new grid (linearly between its
+    nodes, at constant speed beyond them).
+    """
+    z = np.clip(new.depth_m, old.depth_m[0], old.depth_m[-1])
+    w = old.profile(np.zeros(old.n_modes)).interpolation_weights(z)  # (m_new, m_old)
+    transfer = new.modes @ w @ old.modes.T
+    offset = new.modes @ (w @ old.mean_mps - new.mean_mps)
+    return transfer, offset
 
 
 def _integrate_velocity(t, v, t0, t1) -> float:
@@ -181,12 +277,16 @@ class GraphBuilder:
     config: SmootherConfig = field(default_factory=SmootherConfig)
 
     def __post_init__(self) -> None:
+        # Bad rows are dropped (and counted) before any factor is built: docs/faults.md.
+        self.log, self.faults = screen(self.log)
         log = self.log
         if len(log.pings) == 0:
             raise ValueError("the mission log has no FLS pings")
         self.dr = dead_reckoning(log)
         e0, n0, _ = self.dr.at(log.pings.time_s[0])
         self.model, self.eof_group = build_ssp_model(log, self.config, float(e0), float(n0))
+        self._models = {self.eof_group: self.model}
+        self.epoch_group, self._epoch_of_ping = self._plan_epochs()
         self.stats = FactorStats()
         self.sigma_v = _sensor(log, "ins", "sigma_velocity_mps", 0.01)
         self.sigma_rw = _sensor(log, "ins", "bias_random_walk_mps_per_sqrt_s", 0.01)
@@ -200,6 +300,13 @@ class GraphBuilder:
         self.associated = 0
         self.n_new_contacts = 0
         self.tentative: list[dict] = []
+        self.patches: dict[tuple[int, int], int] = {}
+        self.pending: dict[int, list] = {}
+        self.patch_anchor: tuple[float, float] | None = None
+        self._fan_rows = np.split(
+            np.arange(len(log.fan)),
+            np.searchsorted(log.fan.ping_index, np.arange(1, len(log.pings))),
+        )
         self._det_rows = np.split(
             np.arange(len(log.detections)),
             np.searchsorted(log.detections.ping_index, np.arange(1, len(log.pings))),
@@ -207,15 +314,53 @@ class GraphBuilder:
 
     # -- helpers -----------------------------------------------------------------
 
+    def _plan_epochs(self) -> tuple[list[str], np.ndarray]:
+        """The SSP epoch of every ping and the EOF group of every epoch.
+
+        A new epoch starts every ``eof_epoch_pings`` pings and, with
+        ``eof_crossing``, where the dead-reckoned track enters the area of
+        another historical-cast group (the group of the nearest cast changes):
+        docs/eof_crossing.md.
+        """
+        cfg, log = self.config, self.log
+        n_ping = len(log.pings)
+        crossing = (
+            cfg.eof_crossing
+            and cfg.eof_group is None
+            and not cfg.fixed_profile
+            and self.model.n_coefficients > 0
+        )
+        groups, epochs = [self.eof_group], np.zeros(n_ping, dtype=int)
+        start = 0
+        for k in range(1, n_ping):
+            group = groups[-1]
+            if crossing:
+                e, n, _ = self.dr.at(log.pings.time_s[k])
+                group = choose_eof_group(log, float(e), float(n))
+            every = cfg.eof_epoch_pings
+            if group != groups[-1] or (every and k - start >= int(every)):
+                groups.append(group)
+                start = k
+            epochs[k] = len(groups) - 1
+        return groups, epochs
+
+    def model_of(self, epoch: int) -> SspModel:
+        """The SSP model (EOF basis of its group) of an epoch."""
+        group = self.epoch_group[epoch]
+        if group not in self._models:
+            self._models[group] = build_ssp_model(
+                self.log, replace(self.config, eof_group=group), 0.0, 0.0
+            )[0]
+        return self._models[group]
+
     def epoch_of(self, k: int) -> int:
-        n = self.config.eof_epoch_pings
-        return 0 if not n else k // int(n)
+        return int(self._epoch_of_ping[k])
 
     def heading_at(self, t: float) -> float:
         return float(np.interp(t, self.log.ins.time_s, self.heading))
 
     def n_epochs(self) -> int:
-        return self.epoch_of(len(self.log.pings) - 1) + 1
+        return len(self.epoch_group)
 
     # -- one ping ---------------------------------------------------------------
 
@@ -231,7 +376,8 @@ class GraphBuilder:
         values = gtsam.Values()
         t = float(log.pings.time_s[k])
         epoch = self.epoch_of(k)
-        k_coeff = self.model.n_coefficients
+        model = self.model_of(epoch)
+        k_coeff = model.n_coefficients
         # Pose and bias: dead reckoning from the previous estimate.
         if k == 0:
             e, n, _ = self.dr.at(t)
@@ -249,10 +395,17 @@ class GraphBuilder:
                     _integrate_velocity(log.ins.time_s, log.ins.velocity_down_mps, t_prev, t),
                 ]
             )
+            # A gap in the INS data: the velocity is interpolated across it, so its
+            # error no longer averages out over samples (docs/faults.md).
+            ins_t = log.ins.time_s
+            i0 = max(int(np.searchsorted(ins_t, t_prev, side="right")) - 1, 0)
+            i1 = min(int(np.searchsorted(ins_t, t, side="left")), ins_t.size - 1)
+            longest = float(np.diff(ins_t[i0 : i1 + 1]).max(initial=0.0))
+            gap = longest if longest > 2.5 * self.ins_interval else self.ins_interval
             sig = linear.odometry_sigmas(
                 dt,
                 sigma_velocity_mps=self.sigma_v,
-                sample_interval_s=self.ins_interval,
+                sample_interval_s=gap,
                 sigma_rw=self.sigma_rw,
             )
             graph.add(linear.ins_odometry(k - 1, dt, disp, sig))
@@ -263,20 +416,36 @@ class GraphBuilder:
         # SSP epoch.
         if k_coeff and (k == 0 or self.epoch_of(k - 1) != epoch):
             if epoch == 0:
-                graph.add(linear.eof_prior(0, self.model.basis.prior_variance))
+                graph.add(linear.eof_prior(0, model.basis.prior_variance))
                 values.insert(A(0), np.zeros(k_coeff))
-            else:
+            elif self.epoch_group[epoch] == self.epoch_group[epoch - 1]:
                 graph.add(
                     linear.eof_random_walk(epoch - 1, np.full(k_coeff, cfg.eof_walk_sigma_mps))
                 )
                 values.insert(A(epoch), estimate_of(A(epoch - 1)).copy())
+            else:
+                # Into another group's area: its own prior, and the water carried over.
+                transfer, offset = _eof_transfer(self.model_of(epoch - 1).basis, model.basis)
+                graph.add(linear.eof_prior(epoch, model.basis.prior_variance))
+                graph.add(
+                    linear.eof_crossing(
+                        epoch - 1, transfer, offset, np.full(k_coeff, cfg.eof_crossing_sigma_mps)
+                    )
+                )
+                values.insert(A(epoch), transfer @ estimate_of(A(epoch - 1)) + offset)
         # Depth sensor and velocimeter at the ping time.
         if len(log.depth):
             z = float(np.interp(t, log.depth.time_s, log.depth.depth_m))
             graph.add(linear.depth_measurement(k, z, self.sigma_depth))
         if cfg.use_velocimeter and k_coeff and len(log.velocimeter):
             c = float(np.interp(t, log.velocimeter.time_s, log.velocimeter.speed_mps))
-            graph.add(velocimeter_factor(k, c, self.sigma_c, self.model, epoch=epoch))
+            sigma = self.sigma_c
+            if cfg.representation_error:
+                z_array = float(values.atVector(X(k))[2])
+                basis = model.basis
+                repr_sigma = np.interp(z_array, basis.depth_m, basis.residual_sigma_mps)
+                sigma = float(np.hypot(sigma, repr_sigma))
+            graph.add(velocimeter_factor(k, c, sigma, model, epoch=epoch))
         # NAV fixes taken at this ping.
         near = np.flatnonzero(np.abs(log.navfix.time_s - t) <= cfg.fix_window_s)
         for i in near:
@@ -291,7 +460,9 @@ class GraphBuilder:
             )
             if cfg.fix_resets_bias:
                 graph.add(linear.bias_prior(k, np.zeros(2), 1e-4))
-        # FLS detections.
+        # FLS detections (first, contacts that waited for an eigenray).
+        if self.pending:
+            self._retry_pending(graph, values, k, estimate_of, epoch)
         heading = self.heading_at(t)
         sonar_guess = values.atVector(X(k))
         det = log.detections
@@ -315,26 +486,150 @@ class GraphBuilder:
             self._associate(graph, values, k, unlabelled, sonar_guess, estimate_of, epoch)
         else:
             self.skipped_unlabelled += len(unlabelled)
+        if cfg.seabed and len(self._fan_rows[k]) and k % max(1, cfg.seabed_every_pings) == 0:
+            self._seabed(graph, values, k, heading, sonar_guess, estimate_of, epoch)
         return graph, values
+
+    def _seabed(self, graph, values, k, heading, sonar_guess, estimate_of, epoch):
+        """Seabed factors of ping k: its bottom returns, one factor per seabed patch."""
+        cfg, fan = self.config, self.log.fan
+        rows = self._fan_rows[k]
+        n_use = min(rows.size, max(3, int(cfg.seabed_returns_per_ping)))
+        rows = rows[np.unique(np.linspace(0, rows.size - 1, n_use).round().astype(int))]
+        sig_t = _sensor(self.log, "fls", "sigma_time_s", 2e-4)
+        sig_e = _sensor(self.log, "fls", "sigma_elevation_rad", 0.005)
+        sig_b = _sensor(self.log, "fls", "sigma_bearing_rad", 0.005)
+        coeff = None
+        if self.model_of(epoch).n_coefficients:
+            key = A(epoch)
+            coeff = values.atVector(key) if values.exists(key) else estimate_of(key)
+
+        def returns_of(sel, origin):
+            return FanReturns(
+                two_way_time_s=fan.two_way_time_s[sel],
+                elevation_rad=fan.elevation_rad[sel],
+                bearing_rad=fan.bearing_rad[sel],
+                heading_rad=heading,
+                sigma_time_s=sig_t,
+                sigma_elevation_rad=sig_e,
+                sigma_bearing_rad=sig_b,
+                origin_m=origin,
+            )
+
+        everything = returns_of(rows, (0.0, 0.0))
+        east, north, depth, ok = seabed_points(everything, self.model_of(epoch), sonar_guess, coeff)
+        if not ok.any():
+            return
+        if self.patch_anchor is None:
+            # The patch grid is centred on the first fan, so that it is one patch.
+            self.patch_anchor = (float(np.mean(east[ok])), float(np.mean(north[ok])))
+        cell_e, cell_n = self._cells(east, north)
+        for ce, cn in sorted(set(zip(cell_e[ok].tolist(), cell_n[ok].tolist(), strict=True))):
+            sel = ok & (cell_e == ce) & (cell_n == cn)
+            if sel.sum() < 3:
+                continue
+            origin = self._cell_origin((ce, cn))
+            patch = self.patches.get((ce, cn))
+            if patch is None:
+                plane = fit_plane(east[sel], north[sel], depth[sel], origin)
+                if plane is None:
+                    continue
+                patch = len(self.patches)
+                self.patches[(ce, cn)] = patch
+                values.insert(S(patch), plane)
+                graph.add(linear.seabed_prior(patch, plane))
+            else:
+                plane = values.atVector(S(patch)) if values.exists(S(patch)) else estimate_of(
+                    S(patch)
+                )
+            ret = returns_of(rows[sel], origin)
+            sig = seabed_sigmas(
+                ret,
+                self.model_of(epoch),
+                sonar_guess,
+                plane,
+                coeff,
+                roughness_m=cfg.seabed_roughness_m,
+                representation=cfg.representation_error,
+            )
+            if not np.isfinite(sig).any():
+                continue
+            graph.add(
+                seabed_factor(
+                    k, patch, ret, self.model_of(epoch), sig, epoch=epoch, huber_k=cfg.huber_k,
+                    stats=self.stats,
+                )
+            )
 
     def _add_observation(
         self, graph, values, k, cid, arrival, sonar_guess, estimate_of, epoch, guess=None
     ) -> bool:
         cfg = self.config
+        epoch = self.epoch_of(k)  # a stored detection belongs to its own ping's epoch
         if cid not in self.contacts_seen:
-            if guess is None:
+            if cid in self.pending:
+                self.pending[cid].append((k, arrival))
+                return False
+            if guess is None and cfg.contact_init_delay_pings <= 0:
                 guess = self._initial_contact(arrival, sonar_guess, estimate_of, epoch, values)
             if guess is None:
+                # Wait for the SSP estimate: a contact starts after
+                # contact_init_delay_pings, or later if the detection has no
+                # eigenray to any point it could come from in the current SSP.
+                self.pending[cid] = [(k, arrival)]
                 return False
             values.insert(L(cid), guess)
             graph.add(linear.contact_prior(cid, guess, np.full(3, cfg.contact_prior_sigma_m)))
+            found = self._seabed_patch(guess)
+            if cfg.contact_on_seabed_sigma_m is not None and found is not None:
+                graph.add(on_seabed_factor(cid, *found, cfg.contact_on_seabed_sigma_m))
             self.contacts_seen[cid] = k
+        extra = None
+        if cfg.representation_error and self.model_of(epoch).n_coefficients:
+            # Linearized once, at the guess: the noise model of a factor is fixed.
+            key = A(epoch)
+            coeff = values.atVector(key) if values.exists(key) else estimate_of(key)
+            contact = self._contact_estimate(cid, values, estimate_of)
+            extra = representation_covariance(
+                arrival, self.model_of(epoch), sonar_guess, contact, coeff
+            )
         graph.add(
             acoustic_factor(
-                k, cid, arrival, self.model, epoch=epoch, huber_k=cfg.huber_k, stats=self.stats
+                k,
+                cid,
+                arrival,
+                self.model_of(epoch),
+                epoch=epoch,
+                huber_k=cfg.huber_k,
+                stats=self.stats,
+                extra_cov=extra,
             )
         )
         return True
+
+    def _retry_pending(self, graph, values, k, estimate_of, epoch):
+        """Start the contacts whose first detections had no eigenray when they came.
+
+        Each is re-inverted from its latest detection with the current SSP
+        estimate; once that gives a point with an eigenray the contact starts
+        there with all its stored detections as factors.
+        """
+        for cid in sorted(self.pending):
+            hits = self.pending[cid]
+            if k - hits[0][0] < self.config.contact_init_delay_pings:
+                continue
+            kk, arrival = hits[-1]
+            sonar = self._estimate(X(kk), values, estimate_of)
+            guess = self._initial_contact(arrival, sonar, estimate_of, epoch, values, hits)
+            if guess is None:
+                continue
+            del self.pending[cid]
+            for i, (kk, arr) in enumerate(hits):
+                sonar = values.atVector(X(kk)) if kk == k else estimate_of(X(kk))
+                self._add_observation(
+                    graph, values, kk, cid, arr, sonar, estimate_of, epoch,
+                    guess=guess if i == 0 else None,
+                )
 
     def _contact_estimate(self, cid, values, estimate_of):
         key = L(cid)
@@ -372,7 +667,10 @@ class GraphBuilder:
                     elevation_hint_rad=np.full(len(known), arrival.elevation_rad),
                     two_way_time_hint_s=np.full(len(known), arrival.two_way_time_s),
                     hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
-                    bottom_depth_m=float(np.clip(pos[:, 2].max(), ssp.top_m, ssp.bottom_m)),
+                    # Not above the sonar (as in acoustic_error): a contact estimate may be.
+                    bottom_depth_m=float(
+                        np.clip(max(pos[:, 2].max(), sonar_guess[2]), ssp.top_m, ssp.bottom_m)
+                    ),
                 )
                 meas = np.array(
                     [arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad]
@@ -427,37 +725,112 @@ class GraphBuilder:
                             epoch,
                             guess=t["point"],
                         )
-                    self.tentative.remove(t)
+                    self.tentative = [x for x in self.tentative if x is not t]
                 return
         self.tentative.append({"point": point, "hits": [(k, arrival)], "last_ping": k})
 
     def _current_profile(self, epoch, values, estimate_of):
-        if not self.model.n_coefficients:
-            return self.model.profile()
+        if not self.model_of(epoch).n_coefficients:
+            return self.model_of(epoch).profile()
         key = A(epoch)
         coeff = values.atVector(key) if values.exists(key) else estimate_of(key)
-        return self.model.profile(coeff)
+        return self.model_of(epoch).profile(coeff)
 
-    def _initial_contact(self, arrival, sonar, estimate_of, epoch, new_values):
-        if self.model.n_coefficients:
+    def _initial_contact(self, arrival, sonar, estimate_of, epoch, new_values, hits=None):
+        """Where a new contact starts: the best of a few candidates, or None.
+
+        Candidates: the detection inverted with the current SSP estimate
+        (without, then with, a surface reflection), and each of those moved
+        vertically onto the current seabed estimate (a bottom contact lies on
+        the bottom; near a shadow boundary 0.3° of elevation noise can send
+        the inverted ray to the wrong family, tens of metres up in the
+        water). The one whose acoustic factors fit ``hits`` (the stored
+        detections ``(ping, arrival)``, default just this one) best, with an
+        eigenray for each, wins.
+        """
+        coeff = None
+        if self.model_of(epoch).n_coefficients:
             key = A(epoch)
             coeff = new_values.atVector(key) if new_values.exists(key) else estimate_of(key)
-            ssp = self.model.profile(coeff)
-        else:
-            ssp = self.model.profile()
-        r, z = invert(
-            ssp,
-            source_depth_m=float(np.clip(sonar[2], ssp.top_m, ssp.bottom_m)),
-            two_way_time_s=arrival.two_way_time_s,
-            elevation_rad=arrival.elevation_rad,
-            reflect_surface=ssp.top_m == 0.0,
-        )
-        if not (np.isfinite(r) and np.isfinite(z)):
-            return None
+        ssp = self.model_of(epoch).profile(coeff)
         az = arrival.heading_rad + arrival.bearing_rad
-        return np.array(
-            [sonar[0] + float(r) * np.sin(az), sonar[1] + float(r) * np.cos(az), float(z)]
-        )
+        z_s = float(np.clip(sonar[2], ssp.top_m, ssp.bottom_m))
+        candidates = []
+        for reflect in (False, True) if ssp.top_m == 0.0 else (False,):
+            r, z = invert(
+                ssp,
+                source_depth_m=z_s,
+                two_way_time_s=arrival.two_way_time_s,
+                elevation_rad=arrival.elevation_rad,
+                reflect_surface=reflect,
+            )
+            if not (np.isfinite(r) and np.isfinite(z)):
+                continue
+            point = np.array(
+                [sonar[0] + float(r) * np.sin(az), sonar[1] + float(r) * np.cos(az), float(z)]
+            )
+            candidates.append(point)
+            bottom = self._seabed_depth(point, new_values, estimate_of)
+            if bottom is not None:
+                candidates.append(np.array([point[0], point[1], bottom]))
+        if not candidates:
+            return None
+        if self.config.contact_on_seabed_sigma_m is not None and len(candidates) > 1:
+            # A bottom contact with a seabed estimate under it starts on the seabed,
+            # under the first inversion; its on-seabed factor holds it there while
+            # the acoustic factors wait for an eigenray.
+            if self._seabed_patch(candidates[0]) is not None:
+                return candidates[1]
+        hits = hits or [(None, arrival)]
+        best, best_cost = None, np.inf
+        for point in candidates:
+            cost = 0.0
+            for kk, arr in hits:
+                s_kk = sonar if kk is None else self._estimate(X(kk), new_values, estimate_of)
+                err, *_, ok = acoustic_error(arr, self.model_of(epoch), s_kk, point, coeff)
+                if not ok:
+                    cost = np.inf
+                    break
+                cost += float(np.sum((err / arr.noise_sigmas()) ** 2))
+            if cost < best_cost:
+                best, best_cost = point, cost
+        return best
+
+    @staticmethod
+    def _estimate(key, new_values, estimate_of):
+        return new_values.atVector(key) if new_values.exists(key) else estimate_of(key)
+
+    def _cells(self, east, north):
+        """Patch cell indices of points (the grid is centred on the first fan)."""
+        size = float(self.config.seabed_patch_m)
+        e0, n0 = self.patch_anchor
+        e = np.nan_to_num(np.asarray(east, dtype=float) - e0)
+        n = np.nan_to_num(np.asarray(north, dtype=float) - n0)
+        return np.floor(e / size + 0.5).astype(int), np.floor(n / size + 0.5).astype(int)
+
+    def _cell_origin(self, cell) -> tuple[float, float]:
+        size = float(self.config.seabed_patch_m)
+        return (self.patch_anchor[0] + cell[0] * size, self.patch_anchor[1] + cell[1] * size)
+
+    def _seabed_patch(self, point) -> tuple[int, tuple[float, float]] | None:
+        """(patch, origin) of the seabed patch under a point, if one exists yet."""
+        if self.patch_anchor is None:
+            return None
+        ce, cn = self._cells([point[0]], [point[1]])
+        cell = (int(ce[0]), int(cn[0]))
+        patch = self.patches.get(cell)
+        if patch is None:
+            return None
+        return patch, self._cell_origin(cell)
+
+    def _seabed_depth(self, point, new_values, estimate_of) -> float | None:
+        """The current seabed estimate's depth under a point, if a patch covers it."""
+        found = self._seabed_patch(point)
+        if found is None:
+            return None
+        patch, origin = found
+        d0, ge, gn = self._estimate(S(patch), new_values, estimate_of)
+        return float(d0 + ge * (point[0] - origin[0]) + gn * (point[1] - origin[1]))
 
 
 def _isam_params(config: SmootherConfig) -> gtsam.ISAM2Params:
@@ -503,17 +876,25 @@ def _products(
     k_coeff = model.n_coefficients
     n_epochs = builder.n_epochs()
     if k_coeff:
-        coeff = np.array([result.atVector(A(e)) for e in range(n_epochs)])
-        coeff_cov = np.array(
-            [
-                marginal(A(e), k_coeff) if marginal else np.full((k_coeff, k_coeff), np.nan)
-                for e in range(n_epochs)
-            ]
-        )
+        # Epochs may use different groups' bases (a crossing): profiles go onto
+        # the first epoch's grid; coefficients are padded with NaN to the most modes.
         depth = model.basis.depth_m
-        speed = np.array([model.basis.speed(a) for a in coeff])
-        jac = model.speed_jacobian()
-        sigma = np.sqrt(np.maximum(np.einsum("mk,ekl,ml->em", jac, coeff_cov, jac), 0.0))
+        k_max = max(builder.model_of(e).n_coefficients for e in range(n_epochs))
+        coeff = np.full((n_epochs, k_max), np.nan)
+        coeff_cov = np.full((n_epochs, k_max, k_max), np.nan)
+        speed = np.empty((n_epochs, depth.size))
+        sigma = np.empty((n_epochs, depth.size))
+        for e in range(n_epochs):
+            basis = builder.model_of(e).basis
+            k_e = basis.n_modes
+            a = result.atVector(A(e))
+            cov = marginal(A(e), k_e) if marginal else np.full((k_e, k_e), np.nan)
+            coeff[e, :k_e] = a
+            coeff_cov[e, :k_e, :k_e] = cov
+            jac = basis.speed_jacobian()
+            sig_e = np.sqrt(np.maximum(np.einsum("mk,kl,ml->m", jac, cov, jac), 0.0))
+            speed[e] = np.interp(depth, basis.depth_m, basis.speed(a))
+            sigma[e] = np.interp(depth, basis.depth_m, sig_e)
     else:
         prof = model.profile()
         coeff = np.zeros((n_epochs, 0))
@@ -541,6 +922,9 @@ def _products(
         run_time_s=run_time,
         info={
             "eof_group": builder.eof_group,
+            "eof_group_of_epoch": list(builder.epoch_group),
+            "seabed_patches": len(builder.patches),
+            "contacts_waiting": len(builder.pending),
             "n_eof_modes": k_coeff,
             "acoustic_evaluations": builder.stats.evaluations,
             "acoustic_inactive": builder.stats.inactive,
@@ -548,6 +932,7 @@ def _products(
             "associated_detections": builder.associated,
             "contacts_started_by_association": builder.n_new_contacts,
             "tentative_contacts_left": len(builder.tentative),
+            "faults": runtime_faults(builder, result),
         },
     )
 
@@ -562,29 +947,211 @@ def _marginal_fn(solver, enabled: bool):
     return marginal
 
 
+# Weak priors of the last remedy (1σ per variable kind): far wider than anything
+# the data says, so they only remove directions that nothing else constrains.
+WEAK_PRIOR_SIGMA = {"x": 1.0e3, "b": 1.0, "a": 1.0e2, "l": 1.0e4}
+
+
+class _NonFiniteEstimate(RuntimeError):
+    """An update that returned NaN or infinity: an ill-conditioned system GTSAM did not flag."""
+
+
+def _error_text(exc: BaseException) -> str:
+    # GTSAM's message is a paragraph with a tutorial appended: keep the diagnosis.
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text.split(" Thrown when")[0][:300]
+
+
+def _weak_priors(keys, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+    graph = gtsam.NonlinearFactorGraph()
+    for key in keys:
+        value = values.atVector(key)
+        sigma = WEAK_PRIOR_SIGMA.get(chr(gtsam.Symbol(key).chr()), 1.0e3)
+        graph.add(
+            gtsam.PriorFactorVector(key, value, gtsam.noiseModel.Isotropic.Sigma(value.size, sigma))
+        )
+    return graph
+
+
+class _RecoveringSolver:
+    """iSAM2 (or its fixed-lag form) that recovers from failed updates.
+
+    After a failed update iSAM2 keeps the bad factors and keeps failing,
+    while a fresh solver fed the same data succeeds (DESIGN.md, GTSAM facts).
+    So every accepted factor is also kept here, and a failure (a GTSAM
+    ``RuntimeError`` such as "Indeterminate linear system", or a non-finite
+    estimate) rebuilds a fresh solver from them with the next remedy that
+    works: QR factorization if it was Cholesky ("qr-rebuild"), then weak
+    priors on the failing ping's new variables ("weak-prior"), then on every
+    variable ("weak-prior-all"), and last without the ping's factors, its
+    new variables held by weak priors ("drop-ping": a measurement that makes
+    the problem unsolvable is left out). The remedy stays in force (QR, the
+    priors) for the rest of the run. Every recovery is logged and kept in
+    :attr:`recoveries`. Remedies are deterministic, so a replayed run
+    recovers the same way at the same ping.
+    """
+
+    def __init__(self, config: SmootherConfig) -> None:
+        self.config = config
+        self.factorization = config.factorization
+        self.accepted = gtsam.NonlinearFactorGraph()
+        self.stamps: dict[int, float] = {}  # fixed-lag: last time each key was touched
+        self.recoveries: list[dict] = []
+        self._start()
+
+    def _start(self) -> None:
+        params = _isam_params(replace(self.config, factorization=self.factorization))
+        lag = self.config.fixed_lag_s
+        if lag is None:
+            self.solver = gtsam.ISAM2(params)
+            isam = self.solver
+        else:
+            self.solver = gtsam.IncrementalFixedLagSmoother(float(lag), params)
+            isam = self.solver.getISAM2()
+        # Keep a handle on the linearization point for the solver's life: with it
+        # every Python factor callback sees the internal Values instead of a copy.
+        self.lin_point = isam.getLinearizationPoint()
+
+    def _apply(self, graph, values, stamps, check_keys) -> gtsam.Values:
+        if self.config.fixed_lag_s is None:
+            self.solver.update(graph, values)
+        else:
+            self.solver.update(graph, values, stamps)
+        estimate = self.solver.calculateEstimate()
+        for key in check_keys:
+            if estimate.exists(key) and not np.all(np.isfinite(estimate.atVector(key))):
+                raise _NonFiniteEstimate(
+                    f"non-finite estimate of {gtsam.DefaultKeyFormatter(key)} after the update"
+                )
+        return estimate
+
+    def update(self, k, graph, values, stamps, known: gtsam.Values) -> gtsam.Values:
+        """Add ping ``k``'s factors and new variables; the new estimate.
+
+        ``known`` holds the current value of every variable already in the
+        problem (for fixed-lag, those that left the window too): the initial
+        values of a rebuild.
+        """
+        check = list(values.keys()) + list(graph.keyVector())
+        try:
+            estimate = self._apply(graph, values, stamps, check)
+        except RuntimeError as exc:
+            estimate = self._recover(k, graph, values, stamps, known, exc)
+        else:
+            self.accepted.push_back(graph)
+        self.stamps.update(stamps)
+        return estimate
+
+    def _recover(self, k, graph, values, stamps, known, first: RuntimeError) -> gtsam.Values:
+        init = gtsam.Values(known)
+        init.insert(values)
+        remedies = []
+        if self.factorization != "QR":
+            remedies.append(("qr-rebuild", []))
+        remedies.append(("weak-prior", list(values.keys())))
+        remedies.append(("weak-prior-all", list(init.keys())))
+        # Last: the ping's measurements make the problem unsolvable (a faulty
+        # one that screening let through): leave them out, keep its variables.
+        remedies.append(("drop-ping", list(values.keys())))
+        error = _error_text(first)
+        log_.warning("ping %d: the %s update failed: %s", k, self.factorization, error)
+        all_stamps = {**self.stamps, **stamps}
+        for remedy, prior_keys in remedies:
+            self.factorization = "QR"
+            self._start()
+            priors = _weak_priors(prior_keys, init)
+            kept = gtsam.NonlinearFactorGraph() if remedy == "drop-ping" else graph
+            full = gtsam.NonlinearFactorGraph(self.accepted)
+            full.push_back(kept)
+            full.push_back(priors)
+            try:
+                estimate = self._apply(full, init, all_stamps, list(init.keys()))
+            except RuntimeError as exc:
+                log_.warning("ping %d: remedy %s failed too: %s", k, remedy, _error_text(exc))
+                continue
+            self.accepted.push_back(kept)
+            self.accepted.push_back(priors)
+            self.recoveries.append(
+                {
+                    "ping": int(k),
+                    "error": error,
+                    "remedy": remedy,
+                    "factorization": self.factorization,
+                    "n_weak_priors": len(prior_keys),
+                    "dropped_factors": graph.size() - kept.size(),
+                }
+            )
+            log_.warning(
+                "ping %d: recovered by %s (fresh QR solver from %d factors, %d weak priors)",
+                k,
+                remedy,
+                full.size(),
+                len(prior_keys),
+            )
+            return estimate
+        raise RuntimeError(f"ping {k}: the online solver failed and no remedy worked: {error}")
+
+    def marginal(self, key, dim) -> np.ndarray:
+        return _safe_marginal(self.solver, key, dim)
+
+
 def smooth_online(
-    log: MissionLog, config: SmootherConfig | None = None, *, progress=None
+    log: MissionLog,
+    config: SmootherConfig | None = None,
+    *,
+    progress=None,
+    journal=None,
+    resume: bool = False,
 ) -> Estimate:
     """iSAM2 with one update per ping (or its fixed-lag form); latency per ping is measured.
 
-    ``progress`` is an optional callable (e.g. a tqdm bar's ``update``)
-    called with 1 after each ping. With ``config.fixed_lag_s`` each pose's
-    products are those it had when it left the window (its estimate and
-    marginal covariance then).
+    Parameters
+    ----------
+    log : MissionLog
+        Its truth, if any, is dropped first.
+    config : SmootherConfig, optional
+    progress : callable, optional
+        Called with 1 after each ping (e.g. a tqdm bar's ``update``).
+    journal : path, optional
+        Directory of a write-ahead journal (:mod:`graphslam.backend.journal`):
+        each ping's measurements are appended and synced to disk before the
+        update uses them.
+    resume : bool
+        Continue the run whose journal is in ``journal``: its pings are
+        replayed into a fresh builder and solver in their order (giving the
+        very same state), then the log's remaining pings are processed; each
+        ping is applied exactly once. The journal must come from the same log
+        and configuration (``JournalError``, a ``ValueError``, otherwise).
+        With no journal there yet, the run starts from the beginning.
+
+    Returns
+    -------
+    Estimate
+        ``info["recoveries"]`` lists every solver recovery (ping, error,
+        remedy); ``info["journal"]`` the journal's path, replayed and
+        appended pings and dropped torn bytes.
+
+    Notes
+    -----
+    With ``config.fixed_lag_s`` each pose's products are those it had when
+    it left the window (its estimate and marginal covariance then). Failed
+    updates are recovered by :class:`_RecoveringSolver`.
     """
     config = config or SmootherConfig()
     log = log.without_truth()
     builder = GraphBuilder(log, config)
+    log = builder.log  # screened: faulty rows dropped (docs/faults.md)
     lag = config.fixed_lag_s
-    if lag is None:
-        solver = _isam(config)
-        isam = solver
-    else:
-        solver = gtsam.IncrementalFixedLagSmoother(float(lag), _isam_params(config))
-        isam = solver.getISAM2()
-    # Keep a handle on the linearization point for the solver's life: with it
-    # every Python factor callback sees the internal Values instead of a copy.
-    lin_point = isam.getLinearizationPoint()  # noqa: F841 (held on purpose)
+    method = "isam2" if lag is None else "fixed-lag"
+    if resume and journal is None:
+        raise ValueError("resume=True needs the journal directory of the run to resume")
+    writer, replay, journal_info = None, [], {}
+    if journal is not None:
+        header = header_record(log=log, config=asdict(config), method=method)
+        writer, replay, journal_info = Journal.open(journal, header=header, resume=resume)
+        if replay:
+            log_.info("%s: replaying %d journaled pings", writer.path, len(replay))
+    state = _RecoveringSolver(config)
     current = gtsam.Values()
     frozen = gtsam.Values()  # fixed-lag: estimates of keys that left the window
     frozen_cov: dict[int, np.ndarray] = {}
@@ -592,49 +1159,72 @@ def smooth_online(
     latency = np.full(len(log.pings), np.nan)
     t_start = time.perf_counter()
     times = log.pings.time_s
-    for k in range(len(log.pings)):
-        t0 = time.perf_counter()
-        graph, values = builder.ping(k, current.atVector)
-        if lag is None:
-            solver.update(graph, values)
-        else:
-            stamp = float(times[k])
-            new_stamps = {int(key): stamp for key in values.keys()}
-            new_stamps.update(
-                {int(key): stamp for key in graph.keyVector() if not frozen.exists(key)}
-            )
-            last_seen.update(new_stamps)
-            # Variables older than the lag leave at this update: keep their products.
-            for key, seen in list(last_seen.items()):
-                if seen < stamp - lag:
-                    frozen.insert(key, current.atVector(key))
-                    if config.marginals:
-                        frozen_cov[key] = _safe_marginal(solver, key, current.atVector(key).size)
-                    del last_seen[key]
-            solver.update(graph, values, new_stamps)
-        current = solver.calculateEstimate()
-        latency[k] = time.perf_counter() - t0
-        if progress is not None:
-            progress(1)
+    try:
+        for k in range(len(log.pings)):
+            t0 = time.perf_counter()
+            if writer is not None:
+                _journal_ping(writer, replay, builder, k)
+            graph, values = builder.ping(k, current.atVector)
+            new_stamps: dict[int, float] = {}
+            known = current
+            if lag is not None:
+                stamp = float(times[k])
+                new_stamps = {int(key): stamp for key in values.keys()}
+                new_stamps.update(
+                    {int(key): stamp for key in graph.keyVector() if not frozen.exists(key)}
+                )
+                last_seen.update(new_stamps)
+                # Variables older than the lag leave at this update: keep their products.
+                for key, seen in list(last_seen.items()):
+                    if seen < stamp - lag:
+                        frozen.insert(key, current.atVector(key))
+                        if config.marginals:
+                            frozen_cov[key] = state.marginal(key, current.atVector(key).size)
+                        del last_seen[key]
+                known = _merged(frozen, current)
+            current = state.update(k, graph, values, new_stamps, known)
+            latency[k] = time.perf_counter() - t0
+            if progress is not None:
+                progress(1)
+    finally:
+        if writer is not None:
+            writer.close()
     run_time = time.perf_counter() - t_start
     if lag is not None:
-        merged = gtsam.Values(frozen)
-        for key in current.keys():
-            if not merged.exists(key):
-                merged.insert(key, current.atVector(key))
-        current = merged
-    marginal = _marginal_fn(solver, config.marginals)
+        current = _merged(frozen, current)
+    marginal = state.marginal if config.marginals else None
     if lag is not None and marginal is not None:
         live = marginal
 
         def marginal(key, dim):
             return frozen_cov[key] if key in frozen_cov else live(key, dim)
 
-    est = _products(
-        builder, current, marginal, "isam2" if lag is None else "fixed-lag", latency, run_time
-    )
-    del lin_point
+    est = _products(builder, current, marginal, method, latency, run_time)
+    est.info["recoveries"] = list(state.recoveries)
+    est.info["factorization"] = state.factorization
+    if writer is not None:
+        est.info["journal"] = journal_info | {"appended_pings": len(log.pings) - len(replay)}
     return est
+
+
+def _merged(frozen: gtsam.Values, live: gtsam.Values) -> gtsam.Values:
+    merged = gtsam.Values(frozen)
+    for key in live.keys():
+        if not merged.exists(key):
+            merged.insert(key, live.atVector(key))
+    return merged
+
+
+def _journal_ping(writer: Journal, replay: list[dict], builder: GraphBuilder, k: int) -> None:
+    """Journal ping k before it is used, or check it against its journaled record."""
+    record = ping_record(builder.log, k, fix_window_s=builder.config.fix_window_s)
+    if k >= len(replay):
+        writer.append(record)
+    elif encode_record(record) != encode_record(replay[k]):
+        raise JournalError(
+            f"{writer.path}: ping {k}: the log's measurements differ from the journaled ones; "
+            "cannot resume"
+        )
 
 
 def _safe_marginal(solver, key, dim) -> np.ndarray:
@@ -645,16 +1235,23 @@ def _safe_marginal(solver, key, dim) -> np.ndarray:
 
 
 def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estimate:
-    """The whole mission at once: one iSAM2 batch update, then relinearizing passes.
+    """The whole mission at once: Levenberg-Marquardt on GTSAM's sparse linear solver.
 
-    (A ``LevenbergMarquardtOptimizer`` copies the Values for every Python
-    factor at every iteration and does not scale; iSAM2 given the whole
-    graph solves the same problem with its internal Values; DESIGN.md.)
-    Initial values come from a dead-reckoning sweep of the same builder.
+    GTSAM's ``LevenbergMarquardtOptimizer`` copies the whole Values for every
+    Python factor at every iteration (DESIGN.md), and iSAM2's dogleg
+    re-evaluates the whole graph at every pass; here the same algorithm
+    runs with the Values held by Python (no copies): per iteration one
+    ``graph.linearize``, a damped sparse solve (COLAMD ordering computed
+    once) and one ``graph.error`` per trial step (:func:`_levenberg_marquardt`).
+    At most ``config.batch_iterations`` linearizations. Initial values
+    come from a dead-reckoning sweep of the same builder; marginals, when
+    asked for, from one QR iSAM2 batch update at the solution.
+    ``info["batch_iterations"]`` and ``info["batch_error"]`` say how it went.
     """
     config = config or SmootherConfig()
     log = log.without_truth()
     builder = GraphBuilder(log, config)
+    log = builder.log  # screened: faulty rows dropped (docs/faults.md)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     t_start = time.perf_counter()
@@ -662,16 +1259,86 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
         g, v = builder.ping(k, values.atVector)
         graph.push_back(g)
         values.insert(v)
-    isam = _isam(config)
-    lin_point = isam.getLinearizationPoint()  # noqa: F841 (held on purpose)
-    isam.update(graph, values)
-    for _ in range(config.batch_iterations):
-        isam.update()
-    result = isam.calculateEstimate()
+    result, summary = _levenberg_marquardt(graph, values, max_iterations=config.batch_iterations)
+    isam = None
+    if config.marginals:
+        isam = _isam(config)
+        lin_point = isam.getLinearizationPoint()  # held on purpose: no Values copies
+        isam.update(graph, result)
     run_time = time.perf_counter() - t_start
     latency = np.full(len(log.pings), np.nan)
     est = _products(
         builder, result, _marginal_fn(isam, config.marginals), "batch", latency, run_time
     )
-    del lin_point
+    est.info.update(summary)
+    if isam is not None:
+        del lin_point
     return est
+
+
+def _levenberg_marquardt(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    *,
+    max_iterations: int,
+    relative_tolerance: float = 1e-5,
+    absolute_tolerance: float = 1e-5,
+    initial_lambda: float = 1e-5,
+    lambda_factor: float = 10.0,
+    max_lambda: float = 1e5,
+) -> tuple[gtsam.Values, dict]:
+    """Levenberg-Marquardt as in GTSAM (λI damping, its default tolerances) without Values copies.
+
+    Each iteration linearizes at the current values (one Jacobian call per
+    factor), adds √λ I on every variable, solves by multifrontal
+    elimination in a fixed COLAMD ordering (QR where Cholesky finds the
+    system indeterminate) and accepts the step if the nonlinear error
+    drops (λ /= 10), else retries with λ *= 10. Stops when the relative or
+    absolute decrease is below tolerance, λ exceeds ``max_lambda``, or after
+    ``max_iterations`` linearizations. Returns the values and a summary
+    (``batch_iterations``, ``batch_error``, ``batch_initial_error``).
+    """
+    ordering = graph.orderingCOLAMD()
+    dims = [(key, values.atVector(key).size) for key in values.keys()]
+    error = graph.error(values)
+    initial_error = error
+    lam = initial_lambda
+    iterations = 0
+    while iterations < max_iterations and error > absolute_tolerance:
+        linear = graph.linearize(values)
+        iterations += 1
+        accepted = False
+        while lam <= max_lambda:
+            damped = gtsam.GaussianFactorGraph()
+            damped.push_back(linear)
+            root = np.sqrt(lam)
+            for key, dim in dims:
+                damped.push_back(
+                    gtsam.JacobianFactor(
+                        key, root * np.eye(dim), np.zeros(dim), gtsam.noiseModel.Unit.Create(dim)
+                    )
+                )
+            try:
+                delta = damped.optimize(ordering)
+            except RuntimeError:
+                delta = damped.optimize(ordering, gtsam.EliminateQR)
+            trial = values.retract(delta)
+            trial_error = graph.error(trial)
+            if np.isfinite(trial_error) and trial_error <= error:
+                accepted = True
+                break
+            lam *= lambda_factor
+        if not accepted:
+            break
+        decrease = error - trial_error
+        converged = decrease <= relative_tolerance * error or decrease <= absolute_tolerance
+        values, error = trial, trial_error
+        lam = max(lam / lambda_factor, 1e-10)
+        if converged:
+            break
+    summary = {
+        "batch_iterations": iterations,
+        "batch_error": float(error),
+        "batch_initial_error": float(initial_error),
+    }
+    return values, summary

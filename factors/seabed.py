@@ -1,0 +1,361 @@
+"""The seabed factor: the FLS bottom returns of a ping must lie on the local seabed.
+
+A forward-looking sonar ensonifies the bottom in front of it; each fan cell
+gives a return (two-way time τ, elevation θ, bearing φ). Inverted with a
+sound speed profile and the sonar position, (τ, θ) become a bottom point
+(range R along the beam, depth z), as the sonar's own single-ping map does
+(seed §2.1). A wrong profile bends the inverted bottom (seed Fig. 8b): the
+same seabed seen at different ranges and angles does not line up. That is
+what makes the profile observable from the bottom itself, the "fuse
+returns from multiple pings" of the seed's ABE. Here the seabed of a patch
+is a plane
+
+    d(e, n) = d0 + g_e (e - e0) + g_n (n - n0),
+
+a 3-vector variable S(p) = (d0, g_e, g_n) about the patch origin (e0, n0),
+and each return's residual is z_i - d(e_i, n_i) (m), whose noise is the
+seabed's roughness about the plane and the sonar's noise carried through
+the inversion.
+
+Derivatives come from the forward eigenray at the inverted point by the
+implicit function theorem: with F(R, z; z_s, c) = (τ, θ) the forward model,
+M = ∂F/∂(R, z) and the measured (τ, θ) held fixed,
+∂(R, z)/∂q = -M⁻¹ ∂F/∂q for q the sonar depth or a node speed, and
+∂(R, z)/∂(τ, θ) = M⁻¹ for the noise. Returns that cannot be inverted (the
+ray leaves the column, or its eigenray does not close) are inactive at that
+linearization point. All returns of one ping and patch make one factor, so
+the inversion and the eigenray search are vectorized; each component has
+its own Huber kernel (a square-root-ρ residual), so one outlier among them
+is down-weighted alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from factors.acoustic import FactorStats, SspModel
+from factors.keys import A, L, S, X
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.raytrace import invert
+
+PROFILE_FLOOR_M = 11000.0  # rays are traced in a profile continued to this depth
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FanReturns:
+    """The bottom returns of one ping on one seabed patch (plain arrays, picklable)."""
+
+    two_way_time_s: np.ndarray
+    elevation_rad: np.ndarray
+    bearing_rad: np.ndarray
+    heading_rad: float
+    sigma_time_s: float
+    sigma_elevation_rad: float
+    sigma_bearing_rad: float
+    origin_m: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.two_way_time_s).size
+        for name in ("two_way_time_s", "elevation_rad", "bearing_rad"):
+            arr = np.array(getattr(self, name), dtype=float).reshape(-1)
+            if arr.size != m:
+                raise ValueError(f"FanReturns.{name} has {arr.size} values, expected {m}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def __len__(self) -> int:
+        return self.two_way_time_s.size
+
+
+@dataclass(frozen=True, eq=False)
+class _Inversion:
+    east: np.ndarray
+    north: np.ndarray
+    depth: np.ndarray
+    range_m: np.ndarray
+    ok: np.ndarray
+    d_rz_d_zs: np.ndarray  # (m, 2)
+    d_rz_d_speed: np.ndarray  # (m, 2, n_nodes of the model grid)
+    d_rz_d_meas: np.ndarray  # (m, 2, 2): by (τ, θ)
+    sin_az: np.ndarray
+    cos_az: np.ndarray
+
+
+def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inversion:
+    ssp = model.profile(coefficients)
+    n_nodes = ssp.n_nodes
+    sonar = np.asarray(sonar, dtype=float)
+    m = len(returns)
+    az = returns.heading_rad + returns.bearing_rad
+    sa, ca = np.sin(az), np.cos(az)
+    nan = np.full(m, np.nan)
+    empty = _Inversion(
+        nan,
+        nan,
+        nan,
+        nan,
+        np.zeros(m, bool),
+        np.zeros((m, 2)),
+        np.zeros((m, 2, n_nodes)),
+        np.zeros((m, 2, 2)),
+        sa,
+        ca,
+    )
+    if not ssp.top_m <= sonar[2]:
+        return empty
+    deep = ssp.extended_to(PROFILE_FLOOR_M)
+    r, z = invert(
+        deep,
+        source_depth_m=float(sonar[2]),
+        two_way_time_s=returns.two_way_time_s,
+        elevation_rad=returns.elevation_rad,
+    )
+    r, z = np.asarray(r, dtype=float), np.asarray(z, dtype=float)
+    ok = np.isfinite(r) & np.isfinite(z) & (r > 0.0) & (z > sonar[2] - 1e3)
+    if not ok.any():
+        return empty
+    idx = np.flatnonzero(ok)
+    floor = float(max(z[idx].max(), sonar[2]))
+    ext = ssp.extended_to(floor + 1.0)
+    pred = predict_fls(
+        ext,
+        sonar_east_m=0.0,
+        sonar_north_m=0.0,
+        sonar_depth_m=float(sonar[2]),
+        heading_rad=returns.heading_rad,
+        contact_east_m=r[idx] * sa[idx],
+        contact_north_m=r[idx] * ca[idx],
+        contact_depth_m=z[idx],
+        elevation_hint_rad=returns.elevation_rad[idx],
+        two_way_time_hint_s=returns.two_way_time_s[idx],
+        hint_sigmas=(returns.sigma_time_s, returns.sigma_elevation_rad),
+        bottom_depth_m=floor,
+    )
+    # The forward eigenray must close on the measurement (same ray as the inversion).
+    closes = (np.abs(pred.two_way_time_s - returns.two_way_time_s[idx]) < 1e-6) & (
+        np.abs(pred.elevation_rad - returns.elevation_rad[idx]) < 1e-6
+    )
+    u = np.stack([sa[idx], ca[idx], np.zeros(idx.size)], axis=1)
+    g_contact = pred.d_contact[:, :2, :]  # (q, 2, 3) rows τ, θ
+    mat = np.stack(
+        [np.einsum("qij,qj->qi", g_contact, u), g_contact[:, :, 2]], axis=2
+    )  # (q, 2, 2): columns ∂/∂R, ∂/∂z
+    det = mat[:, 0, 0] * mat[:, 1, 1] - mat[:, 0, 1] * mat[:, 1, 0]
+    closes &= np.isfinite(det) & (np.abs(det) > 0.0)
+    inv = np.zeros_like(mat)
+    safe = np.where(closes, det, 1.0)
+    inv[:, 0, 0] = mat[:, 1, 1] / safe
+    inv[:, 1, 1] = mat[:, 0, 0] / safe
+    inv[:, 0, 1] = -mat[:, 0, 1] / safe
+    inv[:, 1, 0] = -mat[:, 1, 0] / safe
+    d_zs = -np.einsum("qij,qj->qi", inv, pred.d_sonar[:, :2, 2])
+    d_speed = -np.einsum("qij,qjn->qin", inv, pred.d_speed[:, :2, :])
+    # The node added below the grid moves with the last one.
+    if d_speed.shape[2] > n_nodes:
+        d_speed = np.concatenate(
+            [d_speed[:, :, : n_nodes - 1], d_speed[:, :, n_nodes - 1 :].sum(axis=2, keepdims=True)],
+            axis=2,
+        )
+    good = idx[closes]
+    out_ok = np.zeros(m, bool)
+    out_ok[good] = True
+    east, north, depth, rng = nan.copy(), nan.copy(), nan.copy(), nan.copy()
+    rng[good] = r[good]
+    depth[good] = z[good]
+    east[good] = sonar[0] + r[good] * sa[good]
+    north[good] = sonar[1] + r[good] * ca[good]
+    d_rz_zs = np.zeros((m, 2))
+    d_rz_c = np.zeros((m, 2, n_nodes))
+    d_rz_meas = np.zeros((m, 2, 2))
+    d_rz_zs[good] = d_zs[closes]
+    d_rz_c[good] = d_speed[closes]
+    d_rz_meas[good] = inv[closes]
+    return _Inversion(east, north, depth, rng, out_ok, d_rz_zs, d_rz_c, d_rz_meas, sa, ca)
+
+
+def seabed_points(returns: FanReturns, model: SspModel, sonar, coefficients=None):
+    """The returns inverted to bottom points: ``(east, north, depth, ok)``, each (m,)."""
+    inv = _invert(returns, model, sonar, coefficients)
+    return inv.east, inv.north, inv.depth, inv.ok
+
+
+def seabed_error(returns: FanReturns, model: SspModel, sonar, plane, coefficients=None):
+    """Residuals z_i - d(e_i, n_i) (m) and Jacobians by sonar, plane and coefficients.
+
+    Returns ``(error (m,), H_sonar (m, 3), H_plane (m, 3), H_coeff (m, k), ok (m,))``;
+    rows where ``ok`` is False are zero.
+    """
+    inv = _invert(returns, model, sonar, coefficients)
+    m = len(returns)
+    d0, ge, gn = (float(v) for v in plane)
+    e0, n0 = returns.origin_m
+    ok = inv.ok
+    err = np.zeros(m)
+    h_s = np.zeros((m, 3))
+    h_p = np.zeros((m, 3))
+    h_a = np.zeros((m, model.n_coefficients))
+    if not ok.any():
+        return err, h_s, h_p, h_a, ok
+    de, dn = inv.east[ok] - e0, inv.north[ok] - n0
+    err[ok] = inv.depth[ok] - (d0 + ge * de + gn * dn)
+    along = ge * inv.sin_az[ok] + gn * inv.cos_az[ok]  # slope along the beam
+    h_s[ok, 0] = -ge
+    h_s[ok, 1] = -gn
+    h_s[ok, 2] = inv.d_rz_d_zs[ok, 1] - along * inv.d_rz_d_zs[ok, 0]
+    h_p[ok] = np.stack([-np.ones(de.size), -de, -dn], axis=1)
+    if model.n_coefficients:
+        d_c = inv.d_rz_d_speed[ok, 1, :] - along[:, None] * inv.d_rz_d_speed[ok, 0, :]
+        h_a[ok] = d_c @ model.speed_jacobian()
+    return err, h_s, h_p, h_a, ok
+
+
+def seabed_sigmas(
+    returns: FanReturns,
+    model: SspModel,
+    sonar,
+    plane,
+    coefficients=None,
+    *,
+    roughness_m: float,
+    representation: bool = False,
+) -> np.ndarray:
+    """1σ of each residual at a linearization point (m); NaN where it cannot be inverted.
+
+    σ² = roughness² + (∂e/∂τ σ_τ)² + (∂e/∂θ σ_θ)² + (∂e/∂φ σ_φ)², and with
+    ``representation`` the EOF basis' representation error J Σ_r Jᵀ.
+    """
+    inv = _invert(returns, model, sonar, coefficients)
+    ok = inv.ok
+    _, ge, gn = (float(v) for v in plane)
+    along = ge * inv.sin_az + gn * inv.cos_az
+    across = ge * inv.cos_az - gn * inv.sin_az  # ∂(plane depth)/∂az per unit range
+    d_meas = inv.d_rz_d_meas[:, 1, :] - along[:, None] * inv.d_rz_d_meas[:, 0, :]
+    var = (
+        roughness_m**2
+        + (d_meas[:, 0] * returns.sigma_time_s) ** 2
+        + (d_meas[:, 1] * returns.sigma_elevation_rad) ** 2
+        + (np.nan_to_num(inv.range_m) * across * returns.sigma_bearing_rad) ** 2
+    )
+    if representation and model.basis is not None:
+        d_c = inv.d_rz_d_speed[:, 1, :] - along[:, None] * inv.d_rz_d_speed[:, 0, :]
+        var = var + np.einsum("qi,ij,qj->q", d_c, model.basis.residual_cov_m2s2, d_c)
+    return np.where(ok, np.sqrt(var), np.nan)
+
+
+def _huber_rows(u: np.ndarray, k: float | None):
+    """Square-root-ρ residuals of whitened u and their derivative (Huber, per row)."""
+    if k is None:
+        return u, np.ones_like(u)
+    a = np.abs(u)
+    big = a > k
+    out = u.copy()
+    scale = np.ones_like(u)
+    root = np.sqrt(np.maximum(2.0 * k * a - k * k, 0.0))
+    out[big] = np.sign(u[big]) * root[big]
+    scale[big] = k / root[big]
+    return out, scale
+
+
+def seabed_factor(
+    k: int,
+    patch: int,
+    returns: FanReturns,
+    model: SspModel,
+    sigmas_m: np.ndarray,
+    *,
+    epoch: int = 0,
+    huber_k: float | None = 3.0,
+    stats: FactorStats | None = None,
+) -> gtsam.CustomFactor:
+    """The seabed factor on X(k), S(patch) (and A(epoch) with EOFs).
+
+    ``sigmas_m`` (m,) whiten the residuals (from :func:`seabed_sigmas` at
+    the initial guess; a noise model is fixed for a factor's life). Rows
+    with a non-finite σ are dropped. Each row has its own Huber kernel of
+    threshold ``huber_k`` σ (None: Gaussian).
+    """
+    sig = np.asarray(sigmas_m, dtype=float)
+    keep = np.isfinite(sig) & (sig > 0)
+    if not keep.any():
+        raise ValueError("seabed_factor: no return with a finite sigma")
+    sub = FanReturns(
+        two_way_time_s=returns.two_way_time_s[keep],
+        elevation_rad=returns.elevation_rad[keep],
+        bearing_rad=returns.bearing_rad[keep],
+        heading_rad=returns.heading_rad,
+        sigma_time_s=returns.sigma_time_s,
+        sigma_elevation_rad=returns.sigma_elevation_rad,
+        sigma_bearing_rad=returns.sigma_bearing_rad,
+        origin_m=returns.origin_m,
+    )
+    w = 1.0 / sig[keep]
+    m = int(keep.sum())
+    with_eof = model.n_coefficients > 0
+    keys = [X(k), S(patch)]
+    if with_eof:
+        keys.append(A(epoch))
+    noise = gtsam.noiseModel.Unit.Create(m)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        ks = this.keys()
+        sonar = values.atVector(ks[0])
+        plane = values.atVector(ks[1])
+        coeff = values.atVector(ks[2]) if with_eof else None
+        err, h_s, h_p, h_a, ok = seabed_error(sub, model, sonar, plane, coeff)
+        if stats is not None:
+            stats.evaluations += 1
+            stats.inactive += int(not ok.all())
+        u, scale = _huber_rows(err * w, huber_k)
+        if H is not None:
+            f = (scale * w)[:, None]
+            H[0] = f * h_s
+            H[1] = f * h_p
+            if with_eof:
+                H[2] = f * h_a
+        return u
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def on_seabed_factor(j: int, patch: int, origin_m, sigma_m: float) -> gtsam.CustomFactor:
+    """A bottom contact lies on its patch's seabed: L_z - d(L_e, L_n) ~ N(0, σ²), on L(j), S(p).
+
+    σ covers the object's height and the roughness about the plane.
+    """
+    e0, n0 = (float(v) for v in origin_m)
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_m))
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        ks = this.keys()
+        c = values.atVector(ks[0])
+        d0, ge, gn = values.atVector(ks[1])
+        de, dn = c[0] - e0, c[1] - n0
+        if H is not None:
+            H[0] = np.array([[-ge, -gn, 1.0]])
+            H[1] = np.array([[-1.0, -de, -dn]])
+        return np.array([c[2] - (d0 + ge * de + gn * dn)])
+
+    return gtsam.CustomFactor(noise, [L(j), S(patch)], error)
+
+
+def fit_plane(east, north, depth, origin_m, *, n_iter: int = 5) -> np.ndarray | None:
+    """Robust least-squares plane (d0, g_e, g_n) about ``origin_m`` (3σ MAD trimming)."""
+    e, n, z = (np.asarray(v, dtype=float) for v in (east, north, depth))
+    ok = np.isfinite(e) & np.isfinite(n) & np.isfinite(z)
+    if ok.sum() < 3:
+        return None
+    a = np.stack([np.ones(ok.sum()), e[ok] - origin_m[0], n[ok] - origin_m[1]], axis=1)
+    zz = z[ok]
+    keep = np.ones(zz.size, bool)
+    coef = None
+    for _ in range(n_iter):
+        if keep.sum() < 3:
+            break
+        coef, *_ = np.linalg.lstsq(a[keep], zz[keep], rcond=None)
+        res = zz - a @ coef
+        mad = 1.4826 * np.median(np.abs(res[keep]))
+        keep = np.abs(res) <= 3.0 * mad + 1e-9
+    return coef

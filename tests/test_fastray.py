@@ -1,0 +1,270 @@
+"""The compiled single-target eigenray solver against the numpy reference and finite differences.
+
+The compiled path (:mod:`graphslam.acoustics._fastray`) must find the same
+eigenrays as :func:`graphslam.acoustics.eigenray.eigenrays_many` - the same
+count and branches, "none" in the same shadow zones - with times and
+angles to 1e-9 and derivatives to 1e-7 relative, and choose the same
+arrival for a measurement hint as :func:`predict_fls` always did.
+"""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from graphslam.acoustics import SoundSpeedProfile
+from graphslam.acoustics._fastray import eigenrays_table, nearest_eigenray
+from graphslam.acoustics.eigenray import eigenrays_many
+from graphslam.acoustics.measurement import predict_fls, predict_fls_single
+
+SUMMER = SoundSpeedProfile(
+    depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
+    speed_mps=[1540, 1539, 1535, 1525, 1515, 1508, 1504, 1502, 1500, 1499, 1499],
+)
+
+DERIVATIVES = (
+    "d_time_d_range",
+    "d_time_d_source_depth",
+    "d_time_d_target_depth",
+    "d_time_d_speed",
+    "d_elevation_d_range",
+    "d_elevation_d_source_depth",
+    "d_elevation_d_target_depth",
+    "d_elevation_d_speed",
+)
+
+
+def _random_profile(rng):
+    """Random piecewise-linear column: 3-30 nodes, random-walk speeds, sometimes a repeat."""
+    n = int(rng.integers(3, 30))
+    inner = np.sort(rng.choice(np.arange(1, 400), n - 2, replace=False)).astype(float)
+    z = np.concatenate([[0.0], inner, [400.0]])
+    c = 1500.0 + np.cumsum(rng.normal(0.0, 3.0, z.size))
+    if rng.random() < 0.3:  # a layer of zero gradient
+        k = int(rng.integers(0, z.size - 1))
+        c[k + 1] = c[k]
+    return SoundSpeedProfile(depth_m=z, speed_mps=c)
+
+
+def _assert_same_table(ref, fast):
+    assert len(fast) == len(ref)
+    assert np.array_equal(fast.target_index, ref.target_index)
+    assert np.array_equal(fast.n_turns, ref.n_turns)
+    assert np.array_equal(fast.launched_up, ref.launched_up)
+    assert_allclose(fast.travel_time_s, ref.travel_time_s, rtol=0, atol=1e-9)
+    assert_allclose(fast.launch_elevation_rad, ref.launch_elevation_rad, rtol=0, atol=1e-9)
+    assert_allclose(fast.arrival_elevation_rad, ref.arrival_elevation_rad, rtol=0, atol=1e-9)
+    assert_allclose(fast.ray_parameter, ref.ray_parameter, rtol=1e-12)
+    for name in DERIVATIVES:
+        a, b = getattr(ref, name), getattr(fast, name)
+        scale = np.max(np.abs(a)) if a.size else 1.0
+        assert_allclose(b, a, rtol=1e-7, atol=1e-7 * scale, err_msg=name)
+
+
+@pytest.mark.parametrize("seed", range(12), ids=lambda s: f"seed{s}")
+def test_same_eigenrays_as_numpy_on_random_columns(seed):
+    """Random profiles, sources (some on a node), targets above, below, at the source
+    depth and on the bottom limit, 50 m - 4 km: same rays, or none, per target."""
+    rng = np.random.default_rng(seed)
+    counts = []
+    for _ in range(4):
+        ssp = _random_profile(rng)
+        zs = float(ssp.depth_m[rng.integers(1, ssp.n_nodes - 1)]) if rng.random() < 0.3 else (
+            float(rng.uniform(1.0, 300.0))
+        )
+        bottom = float(rng.uniform(zs, 400.0))
+        zt = np.concatenate([rng.uniform(0.0, bottom, 5), [bottom, zs]])
+        r = rng.uniform(50.0, 4000.0, zt.size)
+        for i in range(zt.size):
+            kw = dict(
+                source_depth_m=zs,
+                target_depth_m=[zt[i]],
+                range_m=[r[i]],
+                derivatives=True,
+                bottom_depth_m=bottom,
+            )
+            ref = eigenrays_many(ssp, **kw)
+            _assert_same_table(ref, eigenrays_table(ssp, **kw))
+            counts.append(len(ref))
+    # Not a sample of shadow zones only (the design case and the caustic sweep
+    # below cover multipath; the cmp over all seeds holds every kind).
+    assert max(counts) >= 1
+
+
+def test_design_case_three_branches_and_the_hint():
+    """DESIGN.md's three eigenrays to one bottom point; the hint picks each in turn."""
+    kw = dict(source_depth_m=60.0, target_depth_m=207.6, range_m=1852.0)
+    ref = eigenrays_many(SUMMER, **{**kw, "target_depth_m": [207.6], "range_m": [1852.0]})
+    assert len(ref) == 3
+    for i in range(3):
+        ray = nearest_eigenray(
+            SUMMER,
+            **kw,
+            elevation_hint_rad=ref.launch_elevation_rad[i],
+            two_way_time_hint_s=2 * ref.travel_time_s[i],
+            hint_sigmas=(1e-4, 1e-3),
+        )
+        assert ray.n_eigenrays == 3
+        assert ray.branch == "up-1"
+        assert_allclose(ray.travel_time_s, ref.travel_time_s[i], rtol=0, atol=1e-9)
+        assert_allclose(ray.launch_elevation_rad, ref.launch_elevation_rad[i], rtol=0, atol=1e-9)
+    first = nearest_eigenray(SUMMER, **kw)  # no hint: the first arrival
+    assert_allclose(first.travel_time_s, ref.travel_time_s[0], rtol=0, atol=1e-9)
+
+
+def test_near_caustics_and_turning_points():
+    """Ranges swept through the fold where two up-1 arrivals merge and vanish (a caustic)
+    and targets at a node depth: the same arrivals as numpy on every side of it."""
+    r = np.linspace(1700.0, 2300.0, 61)
+    zt = np.full(r.size, 207.6)
+    for z_target in (207.6, 200.0, 150.0):
+        zt[:] = z_target
+        kw = dict(source_depth_m=60.0, target_depth_m=zt, range_m=r, derivatives=True,
+                  bottom_depth_m=250.0)
+        ref = eigenrays_many(SUMMER, **kw)
+        fast = eigenrays_table(SUMMER, **kw)
+        # Per target (the numpy solver abandons a branch family for all targets at once).
+        for t in range(r.size):
+            one = dict(kw, target_depth_m=[zt[t]], range_m=[r[t]])
+            _assert_same_table(eigenrays_many(SUMMER, **one), eigenrays_table(SUMMER, **one))
+        counts = fast.count_per_target(r.size)
+        assert np.array_equal(counts, ref.count_per_target(r.size))
+        if z_target == 207.6:
+            assert counts.max() == 3
+            assert counts.min() <= 1
+
+
+def test_shadow_zone_both_say_none():
+    """Downward refraction: a target far ahead near the source depth is unreachable."""
+    ssp = SoundSpeedProfile(depth_m=[0.0, 100.0, 300.0], speed_mps=[1530.0, 1500.0, 1490.0])
+    kw = dict(source_depth_m=20.0, target_depth_m=[25.0], range_m=[5000.0], bottom_depth_m=300.0)
+    assert len(eigenrays_many(ssp, **kw)) == 0
+    ray = nearest_eigenray(ssp, source_depth_m=20.0, target_depth_m=25.0, range_m=5000.0,
+                           bottom_depth_m=300.0, elevation_hint_rad=0.0)
+    assert ray.n_eigenrays == 0
+    assert not ray.found
+    assert ray.branch == ""
+    assert np.all(np.isnan(ray.d_time_d_speed))
+
+
+def test_forced_branch():
+    ray = nearest_eigenray(SUMMER, source_depth_m=60.0, target_depth_m=100.0, range_m=300.0,
+                           branch="down-0")
+    ref = eigenrays_many(SUMMER, source_depth_m=60.0, target_depth_m=[100.0], range_m=[300.0])
+    k = int(np.flatnonzero(~ref.launched_up & (ref.n_turns == 0))[0])
+    assert ray.branch == "down-0"
+    assert_allclose(ray.travel_time_s, ref.travel_time_s[k], rtol=0, atol=1e-9)
+    missing = nearest_eigenray(SUMMER, source_depth_m=60.0, target_depth_m=100.0,
+                               range_m=300.0, branch="up-3")
+    assert not missing.found
+    with pytest.raises(ValueError, match="branch 'sideways'"):
+        nearest_eigenray(SUMMER, source_depth_m=60.0, target_depth_m=100.0, range_m=300.0,
+                         branch="sideways")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(source_depth_m=300.0, target_depth_m=100.0, range_m=500.0), "source depth"),
+        (dict(source_depth_m=60.0, target_depth_m=260.0, range_m=500.0), "target_depth_m"),
+        (dict(source_depth_m=60.0, target_depth_m=100.0, range_m=0.0), "range_m"),
+        (dict(source_depth_m=60.0, target_depth_m=100.0, range_m=500.0, bottom_depth_m=40.0),
+         "above the source"),
+    ],
+    ids=["source-outside", "target-outside", "zero-range", "bottom-above-source"],
+)
+def test_bad_geometry_raises_like_the_reference(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        nearest_eigenray(SUMMER, **kwargs)
+    many = dict(kwargs, target_depth_m=[kwargs["target_depth_m"]], range_m=[kwargs["range_m"]])
+    with pytest.raises(ValueError, match=match):
+        eigenrays_many(SUMMER, **many)
+
+
+def _fls(solver, rng, n=6):
+    east = rng.uniform(-1500.0, 1500.0, n)
+    north = rng.uniform(200.0, 2000.0, n)
+    depth = rng.uniform(150.0, 205.0, n)
+    hint_el = rng.uniform(-0.3, 0.2, n)
+    hint_t = rng.uniform(0.3, 3.0, n)
+    return predict_fls(
+        SUMMER,
+        sonar_east_m=5.0,
+        sonar_north_m=-20.0,
+        sonar_depth_m=58.0,
+        heading_rad=0.3,
+        contact_east_m=east,
+        contact_north_m=north,
+        contact_depth_m=depth,
+        elevation_hint_rad=hint_el,
+        two_way_time_hint_s=hint_t,
+        hint_sigmas=(5e-4, 5e-3),
+        bottom_depth_m=210.0,
+        solver=solver,
+    )
+
+
+@pytest.mark.parametrize("seed", range(3), ids=lambda s: f"seed{s}")
+def test_predict_fls_compiled_matches_numpy(seed):
+    """Many contacts with random hints: same branch, prediction and Jacobians."""
+    ref = _fls("numpy", np.random.default_rng(seed))
+    fast = _fls("compiled", np.random.default_rng(seed))
+    assert np.array_equal(fast.branch, ref.branch)
+    assert np.array_equal(fast.n_eigenrays, ref.n_eigenrays)
+    assert np.isfinite(ref.two_way_time_s).any()
+    assert_allclose(fast.measurement(), ref.measurement(), rtol=0, atol=1e-9)
+    for name in ("d_sonar", "d_heading", "d_contact", "d_speed"):
+        a, b = getattr(ref, name), getattr(fast, name)
+        assert_allclose(b, a, rtol=1e-7, atol=1e-7 * np.nanmax(np.abs(a)), err_msg=name)
+
+
+def test_single_contact_path_matches_predict_fls():
+    kw = dict(sonar_east_m=0.0, sonar_north_m=0.0, sonar_depth_m=60.0, heading_rad=0.0)
+    ref = predict_fls(SUMMER, **kw, contact_east_m=[0.0], contact_north_m=[1852.0],
+                      contact_depth_m=[207.6], elevation_hint_rad=[0.1],
+                      two_way_time_hint_s=[2.4741], solver="numpy")
+    one = predict_fls_single(SUMMER, sonar=(0.0, 0.0, 60.0), heading_rad=0.0,
+                             contact=(0.0, 1852.0, 207.6), elevation_hint_rad=0.1,
+                             two_way_time_hint_s=2.4741)
+    assert one.branch[0] == ref.branch[0]
+    assert one.n_eigenrays[0] == 3
+    assert_allclose(one.measurement(), ref.measurement(), rtol=0, atol=1e-9)
+    assert_allclose(one.d_speed, ref.d_speed, rtol=1e-7, atol=1e-12)
+
+
+def test_derivatives_match_finite_differences_of_the_compiled_path():
+    """Independent of the numpy path: central differences of the compiled solver itself."""
+    # Off the nodes: at a node the depth derivatives are one-sided.
+    kw = dict(source_depth_m=58.0, target_depth_m=207.6, range_m=1852.0,
+              elevation_hint_rad=np.radians(5.6), bottom_depth_m=250.0)
+    ray = nearest_eigenray(SUMMER, **kw)
+    assert ray.n_eigenrays >= 2
+
+    def f(ssp=SUMMER, **change):
+        out = nearest_eigenray(ssp, **{**kw, **change})
+        assert out.branch == ray.branch
+        return np.array([out.travel_time_s, out.launch_elevation_rad])
+
+    for name, step, suffix in (("range_m", 0.05, "range"), ("source_depth_m", 0.01,
+                               "source_depth"), ("target_depth_m", 0.01, "target_depth")):
+        fd = (f(**{name: kw[name] + step}) - f(**{name: kw[name] - step})) / (2 * step)
+        analytic = [getattr(ray, f"d_time_d_{suffix}"), getattr(ray, f"d_elevation_d_{suffix}")]
+        assert_allclose(analytic, fd, rtol=2e-4, atol=1e-9, err_msg=name)
+    for i in (3, 6, 8):
+        up, dn = SUMMER.speed_mps.copy(), SUMMER.speed_mps.copy()
+        up[i] += 0.01
+        dn[i] -= 0.01
+        fd = (f(SUMMER.replace_speeds(up)) - f(SUMMER.replace_speeds(dn))) / 0.02
+        analytic = [ray.d_time_d_speed[i], ray.d_elevation_d_speed[i]]
+        assert_allclose(analytic, fd, rtol=2e-4, atol=1e-9, err_msg=f"node {i}")
+
+
+@pytest.mark.parametrize("where", ["bottom", "top"])
+def test_source_on_the_first_or_last_node(where):
+    """No node on one side of the source: same ray and derivatives as the reference."""
+    ssp = SoundSpeedProfile(depth_m=[0.0, 50.0], speed_mps=[1500.0, 1500.0])
+    src = 50.0 if where == "bottom" else 0.0
+    kw = dict(source_depth_m=src, target_depth_m=[30.0], range_m=[400.0], derivatives=True)
+    fast = eigenrays_table(ssp, **kw)
+    assert len(fast) == 1
+    assert_allclose(fast.travel_time_s, np.hypot(400.0, 30.0 - src) / 1500.0, rtol=1e-12)
+    _assert_same_table(eigenrays_many(ssp, **kw), fast)

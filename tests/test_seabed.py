@@ -1,0 +1,222 @@
+"""The seabed factor: inverted bottom returns on a plane, its Jacobians and its noise."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from test_factors import MODEL, SUMMER, _check_jacobians, _values
+
+from factors import linear
+from factors.acoustic import FactorStats, SspModel
+from factors.keys import A, S, X
+from factors.seabed import (
+    FanReturns,
+    _huber_rows,
+    fit_plane,
+    seabed_error,
+    seabed_factor,
+    seabed_points,
+    seabed_sigmas,
+)
+from graphslam.acoustics import SoundSpeedProfile
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.raytrace import invert
+
+HEADING = np.radians(275.0)
+SONAR = np.array([100.0, -600.0, 47.3])  # between nodes: the depth derivative is one-sided at one
+PLANE = np.array([222.0, 0.012, -0.004])  # depth at the origin, slopes east and north
+ORIGIN = (-500.0, -600.0)
+COEFF = np.array([0.5, -0.3, 0.2])
+
+
+def _fan(ssp, plane=PLANE, sonar=SONAR, ranges=(250.0, 500.0, 800.0, 1100.0), n_bearings=5):
+    """Returns measured from points on the plane through ``ssp``: the direct eigenray."""
+    bearings = np.linspace(-0.6, 0.6, n_bearings)
+    tau, theta, phi = [], [], []
+    for r in ranges:
+        for b in bearings:
+            az = HEADING + b
+            e, n = sonar[0] + r * np.sin(az), sonar[1] + r * np.cos(az)
+            d = plane[0] + plane[1] * (e - ORIGIN[0]) + plane[2] * (n - ORIGIN[1])
+            pred = predict_fls(
+                ssp,
+                sonar_east_m=sonar[0],
+                sonar_north_m=sonar[1],
+                sonar_depth_m=sonar[2],
+                heading_rad=HEADING,
+                contact_east_m=[e],
+                contact_north_m=[n],
+                contact_depth_m=[d],
+                elevation_hint_rad=[-np.arctan2(d - sonar[2], r)],
+                two_way_time_hint_s=[2 * np.hypot(r, d - sonar[2]) / 1500.0],
+                hint_sigmas=(1.0, 0.05),
+            )
+            tau.append(pred.two_way_time_s[0])
+            theta.append(pred.elevation_rad[0])
+            phi.append(pred.bearing_rad[0])
+    return FanReturns(
+        two_way_time_s=tau,
+        elevation_rad=theta,
+        bearing_rad=phi,
+        heading_rad=HEADING,
+        sigma_time_s=2e-4,
+        sigma_elevation_rad=5e-3,
+        sigma_bearing_rad=5e-3,
+        origin_m=ORIGIN,
+    )
+
+
+def test_isovelocity_inversion_is_straight_line_geometry():
+    c = 1500.0
+    ssp = SoundSpeedProfile(depth_m=[0.0, 400.0], speed_mps=[c, c])
+    ret = _fan(ssp)
+    model = SspModel.fixed(ssp)
+    east, north, depth, ok = seabed_points(ret, model, SONAR)
+    assert ok.all()
+    slant = c * ret.two_way_time_s / 2
+    r = slant * np.cos(ret.elevation_rad)
+    az = HEADING + ret.bearing_rad
+    assert_allclose(east, SONAR[0] + r * np.sin(az), atol=1e-6)
+    assert_allclose(north, SONAR[1] + r * np.cos(az), atol=1e-6)
+    assert_allclose(depth, SONAR[2] - slant * np.sin(ret.elevation_rad), atol=1e-6)
+    # Made from the plane: every residual vanishes.
+    err, *_, ok = seabed_error(ret, model, SONAR, PLANE)
+    assert ok.all()
+    assert_allclose(err, 0.0, atol=1e-6)
+
+
+def test_the_true_profile_puts_the_returns_on_the_plane_and_a_wrong_one_bends_them():
+    truth = MODEL.profile(COEFF)
+    ret = _fan(truth, ranges=(250.0, 500.0, 800.0, 1100.0, 1500.0))
+    err_true, *_, ok = seabed_error(ret, MODEL, SONAR, PLANE, COEFF)
+    assert ok.all()
+    assert_allclose(err_true, 0.0, atol=1e-5)
+    # A gradient 0.05 s⁻¹ off below the thermocline curves the rays: the inverted seabed
+    # is no plane (about 2.4 m RMS about its best plane). A uniform offset below it
+    # would barely show: what the bottom sees is the curvature of the rays.
+    z = truth.depth_m
+    for g in (0.05, -0.05):
+        wrong = SspModel.fixed(truth.replace_speeds(truth.speed_mps + g * np.maximum(z - 35, 0)))
+        east, north, depth, ok = seabed_points(ret, wrong, SONAR)
+        assert ok.all()
+        plane = fit_plane(east, north, depth, ORIGIN)
+        res = depth - (plane[0] + plane[1] * (east - ORIGIN[0]) + plane[2] * (north - ORIGIN[1]))
+        assert np.sqrt(np.mean(res**2)) > 1.5
+
+
+def test_seabed_factor_jacobians_against_numerical_derivatives():
+    truth = MODEL.profile(COEFF)
+    ret = _fan(truth)
+    guess_plane = PLANE + np.array([3.0, 0.002, -0.001])
+    sig = seabed_sigmas(ret, MODEL, SONAR, guess_plane, COEFF, roughness_m=2.0)
+    stats = FactorStats()
+    factor = seabed_factor(4, 2, ret, MODEL, sig, epoch=1, huber_k=None, stats=stats)
+    values = _values(
+        **{
+            str(X(4)): SONAR + [2.0, -1.0, 0.4],
+            str(S(2)): guess_plane,
+            str(A(1)): COEFF + [0.3, 0.2, -0.1],
+        }
+    )
+    _check_jacobians(factor, values, [X(4), S(2), A(1)], delta=1e-4, rtol=1e-4, atol=1e-6)
+    assert stats.evaluations > 0
+    assert factor.dim() == len(ret)
+
+
+def test_seabed_factor_jacobians_with_the_huber_kernel():
+    truth = MODEL.profile(COEFF)
+    ret = _fan(truth)
+    sig = np.full(len(ret), 0.2)  # tight: several rows beyond the Huber threshold
+    factor = seabed_factor(0, 0, ret, MODEL, sig, huber_k=1.0)
+    values = _values(
+        **{str(X(0)): SONAR, str(S(0)): PLANE + [1.5, 0.0, 0.0], str(A(0)): COEFF + 0.4}
+    )
+    u = -factor.linearize(values).jacobian()[1]
+    assert np.any(np.abs(u) > 1.0)
+    # Small steps: a slope step of 1e-4 moves a 1-km return by 0.5 σ here.
+    _check_jacobians(factor, values, [X(0), S(0), A(0)], delta=1e-6, rtol=1e-4, atol=1e-5)
+
+
+def test_huber_rows_match_the_huber_cost():
+    u = np.linspace(-6, 6, 241)
+    r, scale = _huber_rows(u, 1.5)
+    k = 1.5
+    rho = np.where(np.abs(u) <= k, 0.5 * u**2, k * np.abs(u) - 0.5 * k * k)
+    assert_allclose(0.5 * r**2, rho, atol=1e-12)
+    # Derivative of the square-root residual, d r/d u = scale.
+    h = 1e-6
+    rp, _ = _huber_rows(u + h, k)
+    rm, _ = _huber_rows(u - h, k)
+    away = np.abs(np.abs(u) - k) > 1e-3
+    assert_allclose(((rp - rm) / (2 * h))[away], scale[away], rtol=1e-6)
+
+
+def test_sigmas_carry_the_sonar_noise_through_the_inversion():
+    """σ² - roughness² equals the finite-difference propagation of σ_τ, σ_θ through invert."""
+    truth = MODEL.profile(COEFF)
+    ret = _fan(truth)
+    flat = np.array([PLANE[0], 0.0, 0.0])  # no slope: the residual's noise is the depth's
+    sig = seabed_sigmas(ret, MODEL, SONAR, flat, COEFF, roughness_m=1.0)
+    deep = truth.extended_to(11000.0)
+    h_t, h_e = 1e-6, 1e-6
+    _, z_tp = invert(
+        deep,
+        source_depth_m=SONAR[2],
+        two_way_time_s=ret.two_way_time_s + h_t,
+        elevation_rad=ret.elevation_rad,
+    )
+    _, z_tm = invert(
+        deep,
+        source_depth_m=SONAR[2],
+        two_way_time_s=ret.two_way_time_s - h_t,
+        elevation_rad=ret.elevation_rad,
+    )
+    _, z_ep = invert(
+        deep,
+        source_depth_m=SONAR[2],
+        two_way_time_s=ret.two_way_time_s,
+        elevation_rad=ret.elevation_rad + h_e,
+    )
+    _, z_em = invert(
+        deep,
+        source_depth_m=SONAR[2],
+        two_way_time_s=ret.two_way_time_s,
+        elevation_rad=ret.elevation_rad - h_e,
+    )
+    dz_dt = (z_tp - z_tm) / (2 * h_t)
+    dz_de = (z_ep - z_em) / (2 * h_e)
+    expected = np.sqrt(
+        1.0 + (dz_dt * ret.sigma_time_s) ** 2 + (dz_de * ret.sigma_elevation_rad) ** 2
+    )
+    assert_allclose(sig, expected, rtol=1e-4)
+    # Far returns are noisier than near ones (σ_z ≈ R σ_θ).
+    assert sig[-1] > sig[0]
+
+
+def test_fit_plane_survives_outliers():
+    rng = np.random.default_rng(3)
+    e = rng.uniform(-1000, 1000, 200)
+    n = rng.uniform(-1000, 1000, 200)
+    z = 200.0 + 0.01 * e - 0.02 * n + rng.normal(0, 0.5, 200)
+    z[:15] += rng.uniform(30, 80, 15)
+    coef = fit_plane(e, n, z, (0.0, 0.0))
+    assert abs(coef[0] - 200.0) < 0.3
+    assert_allclose(coef[1:], [0.01, -0.02], atol=5e-4)
+    assert fit_plane([0.0, 1.0], [0.0, 1.0], [1.0, 2.0], (0.0, 0.0)) is None
+
+
+def test_prior_and_bad_inputs():
+    prior = linear.seabed_prior(3, PLANE, depth_sigma_m=50.0, slope_sigma=0.1)
+    assert prior.keys() == [S(3)]
+    with pytest.raises(ValueError, match="no return with a finite sigma"):
+        seabed_factor(0, 0, _fan(SUMMER, ranges=(300.0,), n_bearings=2), MODEL, [np.nan, np.nan])
+    with pytest.raises(ValueError, match="bearing_rad"):
+        FanReturns(
+            two_way_time_s=[0.5, 0.6],
+            elevation_rad=[-0.3, -0.2],
+            bearing_rad=[0.0],
+            heading_rad=0.0,
+            sigma_time_s=1e-4,
+            sigma_elevation_rad=1e-3,
+            sigma_bearing_rad=1e-3,
+            origin_m=(0.0, 0.0),
+        )
