@@ -405,8 +405,67 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_smooth(args: argparse.Namespace) -> int:
     from graphslam.missionlog import read_log
 
+    if args.journal is not None and not args.online:
+        raise ValueError("--journal DIR journals the online solver: add --online")
+    if args.resume and args.journal is None:
+        raise ValueError("--resume continues a journaled run: add --journal DIR")
     log = read_log(args.log, with_truth=args.truth)
+    if args.online:
+        return _smooth_online(log, args)
     return _estimate_and_report(log, args)
+
+
+def _smooth_online(log, args) -> int:
+    """The online iSAM2 alone, journaled to (and resumable from) ``--journal DIR``."""
+    from graphslam.backend.graph import smooth_online
+    from graphslam.studies.run import run_methods, summary
+
+    def online(log, config, progress):
+        return smooth_online(
+            log, config, progress=progress, journal=args.journal, resume=args.resume
+        )
+
+    result = run_methods(
+        log, ["isam2"], args.out, progress_factory=_progress, runners={"isam2": online}
+    )
+    info = result.estimates["isam2"].info
+    if "journal" in info:
+        j = info["journal"]
+        print(
+            f"journal {j['path']}: {j['replayed_pings']} pings replayed, "
+            f"{j['appended_pings']} appended"
+            + (f", {j['torn_bytes_dropped']} torn bytes dropped" if j["torn_bytes_dropped"] else "")
+        )
+    for rec in info.get("recoveries", []):
+        print(f"solver recovery at ping {rec['ping']}: {rec['remedy']} ({rec['error']})")
+    print(summary(result))
+    return 0
+
+
+# -- study -------------------------------------------------------------------------
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from graphslam.studies.study import load_study, run_study
+
+    if args.jobs == 0 or args.jobs < -1:
+        raise ValueError(f"--jobs {args.jobs}: give a positive number of workers, or -1 for all")
+    config = load_study(args.config)
+    result = run_study(
+        config,
+        args.out,
+        n_jobs=args.jobs,
+        scheduler=args.scheduler,
+        progress=sys.stderr.isatty(),
+    )
+    print(
+        f"study {config.name}: {len(result.executed)} runs executed, "
+        f"{len(result.skipped)} already done"
+    )
+    print(Path(result.files["summary_md"]).read_text(encoding="utf-8").rstrip())
+    for label, path in result.files.items():
+        print(f"wrote {label}: {path}")
+    return 0
 
 
 # -- parser and entry point ----------------------------------------------------
@@ -538,7 +597,43 @@ def _parser() -> argparse.ArgumentParser:
     smooth.add_argument(
         "--truth", action="store_true", help="read the log's truth too and write metrics.json"
     )
+    smooth.add_argument(
+        "--online",
+        action="store_true",
+        help="run only the online iSAM2 smoother (--method is ignored)",
+    )
+    smooth.add_argument(
+        "--journal",
+        default=None,
+        metavar="DIR",
+        help="with --online: journal every ping's measurements durably to DIR before use",
+    )
+    smooth.add_argument(
+        "--resume",
+        action="store_true",
+        help="with --journal: replay DIR's journal (after a crash or kill) and carry on",
+    )
     smooth.set_defaults(func=_cmd_smooth)
+
+    study = sub.add_parser(
+        "study",
+        parents=[verbose],
+        help="Monte-Carlo comparison: methods x scenarios x seeds, NetCDF results, summary table",
+        description="Run a study file (TOML; examples in studies/): every method on every "
+        "scenario for each Monte-Carlo seed. Runs already in OUT/runs are skipped.",
+    )
+    study.add_argument("config", metavar="CONFIG", help="study file (TOML)")
+    study.add_argument("--out", required=True, metavar="DIR")
+    study.add_argument(
+        "--jobs", type=int, default=-1, metavar="N", help="local workers (default -1: all cores)"
+    )
+    study.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDR",
+        help="Dask distributed scheduler (tcp://host:port): run on that cluster instead",
+    )
+    study.set_defaults(func=_cmd_study)
     return parser
 
 

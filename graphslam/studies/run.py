@@ -14,6 +14,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,8 @@ from graphslam.backend.chart import grid_chart, soundings, write_chart
 from graphslam.backend.estimate import Estimate
 from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
 from graphslam.backend.metrics import dead_reckoning_estimate, metrics, metrics_table
+from graphslam.backend.screening import screen
+from graphslam.baselines.contract import run_baseline
 from graphslam.missionlog import MissionLog
 
 log_ = logging.getLogger(__name__)
@@ -50,6 +53,10 @@ METHODS: dict[str, Callable] = {
     "isam2": _isam2,
     "fixed-lag": _fixed_lag,
     "batch": _batch,
+    # The seed's estimators (graphslam.baselines), with the smoother's SSP model and fix handling.
+    "abe-ekf": partial(run_baseline, "abe-ekf"),
+    "imm": partial(run_baseline, "imm"),
+    "fastslam": partial(run_baseline, "fastslam"),
 }
 
 
@@ -89,6 +96,7 @@ def run_methods(
     chart_cell_m: float = 25.0,
     figures: bool = True,
     progress_factory=None,
+    runners: dict[str, Callable] | None = None,
 ) -> RunResult:
     """Run each method on ``log`` and write products under ``out_dir``.
 
@@ -107,6 +115,10 @@ def run_methods(
     progress_factory : callable, optional
         ``progress_factory(total, description)`` returning an object with
         ``update(n)`` and ``close()`` (a tqdm bar), for the online method.
+    runners : dict, optional
+        Method name -> callable with the signature of a :data:`METHODS`
+        entry, used instead of that entry (e.g. the online smoother with a
+        journal, from ``graphslam smooth --online --journal``).
     """
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -117,25 +129,30 @@ def run_methods(
     result = RunResult(out_dir=out)
     for name in methods:
         bar = progress_factory(len(log.pings), name) if progress_factory else None
-        est = METHODS[name](log, config, bar.update if bar else None)
+        runner = (runners or {}).get(name, METHODS[name])
+        est = runner(log, config, bar.update if bar else None)
         if bar:
             bar.close()
         result.estimates[name] = est
         path = out / f"{name}_estimate.npz"
         _write_estimate(est, path)
         result.files[f"{name}_estimate"] = str(path)
-        if len(log.fan) and np.isfinite(est.ssp_speed_mps).all():
-            chart = grid_chart(soundings(log.without_truth(), est), cell_m=chart_cell_m)
+        # Estimators drop faulty pings (graphslam.backend.screening): score them on the
+        # same screened log, whose truth is realigned row for row.
+        ref = log if est.time_s.size == len(log.pings) else screen(log)[0]
+        if len(ref.fan) and np.isfinite(est.ssp_speed_mps).all():
+            chart = grid_chart(soundings(ref.without_truth(), est), cell_m=chart_cell_m)
             path = write_chart(chart, out / f"{name}_chart.nc")
             result.files[f"{name}_chart"] = str(path)
         if log.truth is not None:
-            result.metrics[name] = metrics(log, est)
+            result.metrics[name] = metrics(ref, est)
     if log.truth is not None:
         path = out / "metrics.json"
         doc = {
             "scenario": str(log.meta.get("scenario", "")),
             "seed": log.meta.get("seed"),
             "methods": _json_safe(result.metrics),
+            "faults": _json_safe({m: e.info.get("faults") for m, e in result.estimates.items()}),
         }
         path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
         result.files["metrics"] = str(path)
