@@ -14,9 +14,10 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 # The main job: simulate the default scenario (the seed's section 4.1), run
-# dead reckoning, online iSAM2 and batch smoothing, write products and metrics.
+# dead reckoning, the smoother (online iSAM2, fixed lag, batch) and the seed's
+# estimators (ABE EKF, IMM, FastSLAM) on the same log, write products and metrics.
 run: $(STAMP)
-	$(BIN)/graphslam run --out out/run
+	$(BIN)/graphslam run --out out/run --method dead-reckoning,isam2,fixed-lag,batch,abe-ekf,imm,fastslam
 
 # The seed's SSP-mismatch demonstration (section 3.3, Fig. 8).
 demo: $(STAMP)
