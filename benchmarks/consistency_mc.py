@@ -12,7 +12,7 @@ contact at the end are collected. Reported (Bar-Shalom's Monte-Carlo test):
 - the contact ANEES over all matched contacts against its interval.
 
 Usage:  python benchmarks/consistency_mc.py [--scenario sab-transit-segment]
-        [--seeds 20] [--jobs 2] [--out out/consistency.json]
+        [--seeds 20 | --seed-list 41 1 2] [--jobs 2] [--out out/consistency.json]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def one_run(scenario: str, seed: int) -> dict:
     cols = ("east_m", "north_m", "depth_m")
     truth = np.stack([np.interp(est.time_s, tr.time_s, getattr(tr, c)) for c in cols], axis=1)
     m = metrics(log, est)
-    contact_nees = []
+    contact_nees, depth_err, depth_sigma = [], [], []
     ids = {int(c): i for i, c in enumerate(log.truth.contacts.contact_id)}
     for j, cid in enumerate(est.contact_id):
         if int(cid) in ids:
@@ -47,10 +47,14 @@ def one_run(scenario: str, seed: int) -> dict:
             c = log.truth.contacts
             err = est.contact_m[j] - [c.east_m[i], c.north_m[i], c.depth_m[i]]
             contact_nees.append(float(nees(err[None], est.contact_cov_m2[j][None])[0]))
+            depth_err.append(float(err[2]))
+            depth_sigma.append(float(np.sqrt(est.contact_cov_m2[j][2, 2])))
     return {
         "seed": seed,
         "position_nees": nees(est.position_m - truth, est.position_cov_m2).tolist(),
         "contact_nees": contact_nees,
+        "contact_depth_error_m": depth_err,
+        "contact_depth_sigma_m": depth_sigma,
         "position_rmse_m": m["position_rmse_m"],
         "contact_depth_rmse_m": m["contact_depth_rmse_m"],
         "run_time_s": run_s,
@@ -62,10 +66,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="sab-transit-segment")
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--seed-list", type=int, nargs="+", help="these seeds instead of spawned ones")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", default="out/consistency.json")
     args = ap.parse_args()
-    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(2026).spawn(args.seeds)]
+    seeds = args.seed_list or [
+        int(s.generate_state(1)[0]) for s in np.random.SeedSequence(2026).spawn(args.seeds)
+    ]
     runs = Parallel(n_jobs=args.jobs)(delayed(one_run)(args.scenario, s) for s in seeds)
     pos = np.array([r["position_nees"] for r in runs])  # (M, K)
     m_runs = pos.shape[0]
@@ -94,6 +101,12 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
+    for r in runs:
+        pairs = ", ".join(
+            f"{e:+.1f}/{s:.1f}"
+            for e, s in zip(r["contact_depth_error_m"], r["contact_depth_sigma_m"], strict=True)
+        )
+        print(f"seed {r['seed']}: contact depth error/sigma (m) {pairs}")
     print(json.dumps({k: v for k, v in report.items() if k != "runs_detail"}, indent=1))
 
 

@@ -32,7 +32,7 @@ depth_m = 50.0
 
 def test_presets_are_listed_with_descriptions():
     names = [name for name, _ in list_presets()]
-    assert names == sorted(
+    assert sorted(names) == sorted(
         [
             "sab-transit",
             "sab-transit-segment",

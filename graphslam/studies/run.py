@@ -2,9 +2,9 @@
 
 Orchestration only (layer 6): each method is called on the log without its
 truth, its products are written (estimate arrays, the gridded chart with
-its S-44 orders), the track figure drawn, and — when the log carries truth
-— ``metrics.json`` holds one entry per method under the stable names of
-:func:`graphslam.backend.metrics.metrics`.
+its S-44 orders), the figures drawn (:mod:`graphslam.plots`), and — when
+the log carries truth — ``metrics.json`` holds one entry per method under
+the stable names of :func:`graphslam.backend.metrics.metrics`.
 """
 
 from __future__ import annotations
@@ -108,10 +108,14 @@ def run_methods(
         Names in :data:`METHODS`.
     out_dir : path
         Created if needed: ``<method>_estimate.npz``, ``<method>_chart.nc``,
-        ``track.png`` and, with truth, ``metrics.json``.
+        with truth ``metrics.json`` and, with ``figures``, ``track.png``,
+        ``errors.png``, ``ssp.png``, ``eigenrays.png`` and (when a chart
+        was made) ``chart.png`` (:mod:`graphslam.plots.products`).
     config : SmootherConfig, optional
     chart_cell_m : float, default 25
         Chart cell size (m).
+    figures : bool, default True
+        Draw and write the PNG figures (matplotlib, Agg backend).
     progress_factory : callable, optional
         ``progress_factory(total, description)`` returning an object with
         ``update(n)`` and ``close()`` (a tqdm bar), for the online method.
@@ -127,6 +131,7 @@ def run_methods(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     result = RunResult(out_dir=out)
+    charts = {}
     for name in methods:
         bar = progress_factory(len(log.pings), name) if progress_factory else None
         runner = (runners or {}).get(name, METHODS[name])
@@ -142,6 +147,7 @@ def run_methods(
         ref = log if est.time_s.size == len(log.pings) else screen(log)[0]
         if len(ref.fan) and np.isfinite(est.ssp_speed_mps).all():
             chart = grid_chart(soundings(ref.without_truth(), est), cell_m=chart_cell_m)
+            charts[name] = chart
             path = write_chart(chart, out / f"{name}_chart.nc")
             result.files[f"{name}_chart"] = str(path)
         if log.truth is not None:
@@ -157,19 +163,50 @@ def run_methods(
         path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
         result.files["metrics"] = str(path)
     if figures:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        from graphslam.plots.estimate import plot_track
-
-        ax = plot_track(log, result.estimates)
-        path = out / "track.png"
-        ax.figure.savefig(path, dpi=120, bbox_inches="tight")
-        plt.close(ax.figure)
-        result.files["track_figure"] = str(path)
+        result.files.update(_write_figures(log, result.estimates, charts, out))
     return result
+
+
+def _write_figures(log: MissionLog, estimates: dict, charts: dict, out: Path) -> dict[str, str]:
+    """track.png, errors.png, ssp.png, eigenrays.png and (with a chart) chart.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from graphslam.plots.estimate import plot_track
+    from graphslam.plots.products import (
+        COLUMN_MARGIN_M,
+        insonified_bottom_m,
+        plot_charts,
+        plot_eigenrays,
+        plot_errors,
+        plot_ssp,
+    )
+
+    # Without truth the fan's true depths are unknown: the charts' deepest cell stands in.
+    bottom = insonified_bottom_m(log, estimates)
+    if log.truth is None and charts:
+        deepest = [float(np.nanmax(c["depth"].values, initial=-np.inf)) for c in charts.values()]
+        deepest.append(-np.inf if bottom is None else bottom)
+        bottom = max(deepest) if np.isfinite(max(deepest)) else None
+    max_depth_m = None if bottom is None else bottom + COLUMN_MARGIN_M
+    drawings = {
+        "track_figure": ("track.png", lambda: plot_track(log, estimates)),
+        "errors_figure": ("errors.png", lambda: plot_errors(log, estimates)),
+        "ssp_figure": ("ssp.png", lambda: plot_ssp(log, estimates, max_depth_m=max_depth_m)),
+        "eigenrays_figure": ("eigenrays.png", lambda: plot_eigenrays(log, estimates)),
+    }
+    if charts:
+        drawings["chart_figure"] = ("chart.png", lambda: plot_charts(charts))
+    files = {}
+    for key, (filename, draw) in drawings.items():
+        fig = np.ravel(draw())[0].figure
+        path = out / filename
+        fig.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        files[key] = str(path)
+    return files
 
 
 def summary(result: RunResult) -> str:
