@@ -4,8 +4,9 @@ For each of M seeds the scenario is simulated and smoothed (iSAM2, default
 configuration); the NEES of the position at every ping and of every matched
 contact at the end are collected. Reported (Bar-Shalom's Monte-Carlo test):
 
-- the position ANEES at each ping, averaged over the M runs, against its 95 %
-  χ²(3M)/M interval, and the fraction of pings inside it;
+- the position ANEES (NEES per degree of freedom) at each ping, averaged
+  over the M runs, against its 95 % χ²(3M)/(3M) interval, and the fraction
+  of pings inside it;
 - the position ANEES over all pings and runs, against the interval for the
   M runs as independent samples (errors within one run are correlated, so
   this is the M-sample interval, not the M·K one);
@@ -74,13 +75,14 @@ def main() -> None:
         int(s.generate_state(1)[0]) for s in np.random.SeedSequence(2026).spawn(args.seeds)
     ]
     runs = Parallel(n_jobs=args.jobs)(delayed(one_run)(args.scenario, s) for s in seeds)
-    pos = np.array([r["position_nees"] for r in runs])  # (M, K)
+    # NEES per degree of freedom (3-D errors), as anees_bounds expects.
+    pos = np.array([r["position_nees"] for r in runs]) / 3.0  # (M, K)
     m_runs = pos.shape[0]
     per_ping = np.nanmean(pos, axis=0)
     lo, hi = anees_bounds(m_runs, 3)
     inside = float(np.mean((per_ping >= lo) & (per_ping <= hi)))
     overall = float(np.nanmean(pos))
-    contacts = np.array([x for r in runs for x in r["contact_nees"]])
+    contacts = np.array([x for r in runs for x in r["contact_nees"]]) / 3.0
     c_lo, c_hi = anees_bounds(max(contacts.size, 1), 3)
     report = {
         "scenario": args.scenario,
