@@ -88,6 +88,19 @@ class FlsArrival:
     def noise_sigmas(self) -> np.ndarray:
         return np.array([self.sigma_time_s, self.sigma_elevation_rad, self.sigma_bearing_rad])
 
+    @classmethod
+    def from_row(cls, detections, row: int, heading_rad: float) -> FlsArrival:
+        """Row ``row`` of a mission log's detection table, seen at INS heading ``heading_rad``."""
+        return cls(
+            two_way_time_s=float(detections.two_way_time_s[row]),
+            elevation_rad=float(detections.elevation_rad[row]),
+            bearing_rad=float(detections.bearing_rad[row]),
+            sigma_time_s=float(detections.sigma_time_s[row]),
+            sigma_elevation_rad=float(detections.sigma_elevation_rad[row]),
+            sigma_bearing_rad=float(detections.sigma_bearing_rad[row]),
+            heading_rad=float(heading_rad),
+        )
+
 
 def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
     """The prediction on the hinted branch and d(node speeds)/d(coefficients); None if none."""

@@ -469,15 +469,7 @@ class GraphBuilder:
         unlabelled = []
         for row in self._det_rows[k]:
             cid = int(det.detection_id[row])
-            arrival = FlsArrival(
-                two_way_time_s=float(det.two_way_time_s[row]),
-                elevation_rad=float(det.elevation_rad[row]),
-                bearing_rad=float(det.bearing_rad[row]),
-                sigma_time_s=float(det.sigma_time_s[row]),
-                sigma_elevation_rad=float(det.sigma_elevation_rad[row]),
-                sigma_bearing_rad=float(det.sigma_bearing_rad[row]),
-                heading_rad=heading,
-            )
+            arrival = FlsArrival.from_row(det, row, heading)
             if cid < 0:
                 unlabelled.append(arrival)
                 continue

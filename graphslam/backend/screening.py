@@ -658,25 +658,18 @@ def runtime_faults(builder, result) -> dict:
     det = log.detections
     source = report.source_rows.get("detections", np.arange(len(det)))
     no_ray, huber, huber_value = [], [], []
-    k_coeff = builder.model.n_coefficients
     for row in np.flatnonzero(det.detection_id >= 0):
         cid = int(det.detection_id[row])
         if cid not in builder.contacts_seen:
             no_ray.append(row)
             continue
         k = int(det.ping_index[row])
-        arrival = FlsArrival(
-            two_way_time_s=float(det.two_way_time_s[row]),
-            elevation_rad=float(det.elevation_rad[row]),
-            bearing_rad=float(det.bearing_rad[row]),
-            sigma_time_s=float(det.sigma_time_s[row]),
-            sigma_elevation_rad=float(det.sigma_elevation_rad[row]),
-            sigma_bearing_rad=float(det.sigma_bearing_rad[row]),
-            heading_rad=builder.heading_at(float(log.pings.time_s[k])),
-        )
-        coeff = result.atVector(A(builder.epoch_of(k))) if k_coeff else None
+        arrival = FlsArrival.from_row(det, row, builder.heading_at(float(log.pings.time_s[k])))
+        epoch = builder.epoch_of(k)
+        model = builder.model_of(epoch)  # epochs across an EOF-group crossing differ
+        coeff = result.atVector(A(epoch)) if model.n_coefficients else None
         err, *_, ok = acoustic_error(
-            arrival, builder.model, result.atVector(X(k)), result.atVector(L(cid)), coeff
+            arrival, model, result.atVector(X(k)), result.atVector(L(cid)), coeff
         )
         if not ok:
             no_ray.append(row)

@@ -191,15 +191,7 @@ def ping_stream(log: MissionLog, *, fix_window_s: float = 1.0) -> Iterator[PingD
                 float(log.navfix.sigma_m[i]),
             )
         arrivals = [
-            FlsArrival(
-                two_way_time_s=float(det.two_way_time_s[r]),
-                elevation_rad=float(det.elevation_rad[r]),
-                bearing_rad=float(det.bearing_rad[r]),
-                sigma_time_s=float(det.sigma_time_s[r]),
-                sigma_elevation_rad=float(det.sigma_elevation_rad[r]),
-                sigma_bearing_rad=float(det.sigma_bearing_rad[r]),
-                heading_rad=h,
-            )
+            FlsArrival.from_row(det, r, h)
             for r in rows[k]
         ]
         yield PingData(
