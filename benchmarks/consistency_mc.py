@@ -13,7 +13,8 @@ contact at the end are collected. Reported (Bar-Shalom's Monte-Carlo test):
 - the contact ANEES over all matched contacts against its interval.
 
 Usage:  python benchmarks/consistency_mc.py [--scenario sab-transit-segment]
-        [--seeds 20 | --seed-list 41 1 2] [--jobs 2] [--out out/consistency.json]
+        [--seeds 20 | --seed-list 41 1 2] [--jobs 2] [--config JSON]
+        [--out out/consistency.json]
 """
 
 from __future__ import annotations
@@ -31,10 +32,10 @@ from graphslam.backend.metrics import anees_bounds, metrics, nees
 from scenarios.config import load_scenario
 
 
-def one_run(scenario: str, seed: int) -> dict:
+def one_run(scenario: str, seed: int, options: dict) -> dict:
     log = load_scenario(scenario).simulate(seed=seed)
     t0 = time.perf_counter()
-    est = smooth_online(log, SmootherConfig())
+    est = smooth_online(log, SmootherConfig(**options))
     run_s = time.perf_counter() - t0
     tr = log.truth.track
     cols = ("east_m", "north_m", "depth_m")
@@ -69,12 +70,16 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--seed-list", type=int, nargs="+", help="these seeds instead of spawned ones")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument(
+        "--config", default="{}", help='SmootherConfig options as JSON, e.g. {"seabed": false}'
+    )
     ap.add_argument("--out", default="out/consistency.json")
     args = ap.parse_args()
     seeds = args.seed_list or [
         int(s.generate_state(1)[0]) for s in np.random.SeedSequence(2026).spawn(args.seeds)
     ]
-    runs = Parallel(n_jobs=args.jobs)(delayed(one_run)(args.scenario, s) for s in seeds)
+    options = json.loads(args.config)
+    runs = Parallel(n_jobs=args.jobs)(delayed(one_run)(args.scenario, s, options) for s in seeds)
     # NEES per degree of freedom (3-D errors), as anees_bounds expects.
     pos = np.array([r["position_nees"] for r in runs]) / 3.0  # (M, K)
     m_runs = pos.shape[0]
@@ -87,6 +92,7 @@ def main() -> None:
     report = {
         "scenario": args.scenario,
         "runs": m_runs,
+        "config": options,
         "position_anees_mean": overall,
         "position_anees_interval_per_ping": [lo, hi],
         "fraction_of_pings_inside": inside,
