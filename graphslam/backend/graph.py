@@ -152,8 +152,9 @@ class SmootherConfig:
         which the solver does not return. 0: place it at once.
     contact_on_seabed_sigma_m : float or None
         Contacts are bottom objects: a factor ties each to the seabed plane
-        of its patch with this 1σ (m; object height and roughness), and a new
-        contact starts on the seabed estimate [5.0]. None: contacts anywhere
+        of its patch with this 1σ (m; object height, roughness, and the
+        plane's misfit at the contact) and a new contact starts on the
+        seabed estimate [10.0]. None: contacts anywhere
         in the water column, placed by inversion alone.
     seabed : bool
         Add the seabed factors (:mod:`factors.seabed`): each ping's FLS
@@ -164,11 +165,12 @@ class SmootherConfig:
         Side of the square seabed patches, each its own plane (m) [3000];
         the grid of patches is centred on the first ping's fan.
     seabed_roughness_m : float
-        1σ of the seabed about its patch plane (m) [4.0]: twice the simulated
-        worlds' 2 m RMS, because that roughness is correlated over hundreds of
-        metres and consecutive fans see it again (seed-4.1 seeds 41 and 1-5:
-        contact depth error within 2σ on 4 of 6 with 4 m; on 3 of the 4 tried
-        with 2 m).
+        1σ of the seabed about its patch plane (m) [6.0]: three times the
+        simulated worlds' 2 m RMS, because that roughness is correlated over
+        hundreds of metres and consecutive fans see it again; with 6 m (and a
+        10 m on-seabed σ) the contact ANEES over 10 seeds of
+        sab-transit-segment is 1.39, against 4.58 with 4 m and 5 m
+        (``benchmarks/consistency_mc.py --seeds 10 --config ...``).
     seabed_returns_per_ping : int
         Bottom returns used per ping, spread evenly over the fan [32].
     seabed_every_pings : int
@@ -202,10 +204,10 @@ class SmootherConfig:
     confirm_hits: int = 2
     confirm_window_pings: int = 3
     contact_init_delay_pings: int = 2
-    contact_on_seabed_sigma_m: float | None = 5.0
+    contact_on_seabed_sigma_m: float | None = 10.0
     seabed: bool = True
     seabed_patch_m: float = 3000.0
-    seabed_roughness_m: float = 4.0
+    seabed_roughness_m: float = 6.0
     seabed_returns_per_ping: int = 32
     seabed_every_pings: int = 2
 
