@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from test_graph import TOML as GRAPH_TOML
 
 from graphslam.backend.metrics import dead_reckoning_estimate
 from graphslam.baselines.common import joseph_update
@@ -423,31 +424,14 @@ def test_fastslam2_corrects_the_drift_on_the_revisit(revisit_log):
     assert _final_horizontal_error(log, est.position_m, est.time_s) < 0.5 * err_dr
 
 
-UNLABELLED = """
-[scenario]
-name = "uniform-summer-unlabelled"
-seed = 5
-[world]
-kind = "uniform"
-depth_m = [0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250]
-speed_mps = [1540, 1539, 1535, 1525, 1515, 1508, 1504, 1502, 1500, 1499, 1499]
-seabed_m = 200.0
-contacts_east_m = [500.0, 800.0]
-contacts_north_m = [-150.0, 80.0]
-[trajectory]
-kind = "straight"
-heading_deg = 90.0
-duration_s = 21.0
-depth_m = 60.0
-[sensors.fls]
-false_alarm_rate_per_ping = 0.5
-reports_track_ids = false
-fan_n_bearings = 0
-fan_n_ranges = 0
-[sensors.ins]
-initial_bias_east_mps = 0.05
-initial_bias_north_mps = -0.05
-"""
+# test_graph's uniform world, with a sonar that reports no track ids and has false alarms.
+UNLABELLED = GRAPH_TOML.replace(
+    'name = "uniform-summer"', 'name = "uniform-summer-unlabelled"'
+).replace(
+    "false_alarm_rate_per_ping = 0.0",
+    "false_alarm_rate_per_ping = 0.5\nreports_track_ids = false\n"
+    "fan_n_bearings = 0\nfan_n_ranges = 0",
+)
 
 
 @pytest.mark.parametrize(

@@ -196,10 +196,10 @@ def test_confirming_a_tentative_contact_among_others():
     assert point is not None
     far = point + np.array([500.0, 500.0, 0.0])
     graph, new = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    b._tentative_hit(graph, new, 1, arrival, far, sonar, values.atVector, 0)
-    b._tentative_hit(graph, new, 1, arrival, point, sonar, values.atVector, 0)
+    b._tentative_hit(graph, new, 1, arrival, far, sonar, values.atVector)
+    b._tentative_hit(graph, new, 1, arrival, point, sonar, values.atVector)
     assert len(b.tentative) == 2
-    b._tentative_hit(graph, new, 1, arrival, point + 1.0, sonar, values.atVector, 0)
+    b._tentative_hit(graph, new, 1, arrival, point + 1.0, sonar, values.atVector)
     assert len(b.tentative) == 1
     assert_allclose(b.tentative[0]["point"], far)
     assert NEW_CONTACT_ID in b.contacts_seen

@@ -475,7 +475,7 @@ class GraphBuilder:
             if cid < 0:
                 unlabelled.append(arrival)
                 continue
-            self._add_observation(graph, values, k, cid, arrival, sonar_guess, estimate_of, epoch)
+            self._add_observation(graph, values, k, cid, arrival, sonar_guess, estimate_of)
         if unlabelled and cfg.associate:
             self._associate(graph, values, k, unlabelled, sonar_guess, estimate_of, epoch)
         else:
@@ -556,8 +556,9 @@ class GraphBuilder:
             )
 
     def _add_observation(
-        self, graph, values, k, cid, arrival, sonar_guess, estimate_of, epoch, guess=None
+        self, graph, values, k, cid, arrival, sonar_guess, estimate_of, guess=None
     ) -> bool:
+        """The acoustic factor of a detection at ping k (starting its contact if new)."""
         cfg = self.config
         epoch = self.epoch_of(k)  # a stored detection belongs to its own ping's epoch
         if cid not in self.contacts_seen:
@@ -619,15 +620,13 @@ class GraphBuilder:
                 continue
             del self.pending[cid]
             for i, (kk, arr) in enumerate(hits):
-                sonar = values.atVector(X(kk)) if kk == k else estimate_of(X(kk))
+                sonar = self._estimate(X(kk), values, estimate_of)
                 self._add_observation(
-                    graph, values, kk, cid, arr, sonar, estimate_of, epoch,
-                    guess=guess if i == 0 else None,
+                    graph, values, kk, cid, arr, sonar, estimate_of, guess=guess if i == 0 else None
                 )
 
     def _contact_estimate(self, cid, values, estimate_of):
-        key = L(cid)
-        return values.atVector(key) if values.exists(key) else estimate_of(key)
+        return self._estimate(L(cid), values, estimate_of)
 
     def _associate(self, graph, values, k, arrivals, sonar_guess, estimate_of, epoch):
         """Gate unlabelled detections to contacts; confirm new ones on a second hit.
@@ -682,18 +681,16 @@ class GraphBuilder:
                     if d2 < best_d2:
                         best, best_d2 = cid, d2
             if best is not None:
-                self._add_observation(
-                    graph, values, k, best, arrival, sonar_guess, estimate_of, epoch
-                )
+                self._add_observation(graph, values, k, best, arrival, sonar_guess, estimate_of)
                 self.associated += 1
                 continue
             point = self._initial_contact(arrival, sonar_guess, estimate_of, epoch, values)
             if point is None:
                 self.skipped_unlabelled += 1
                 continue
-            self._tentative_hit(graph, values, k, arrival, point, sonar_guess, estimate_of, epoch)
+            self._tentative_hit(graph, values, k, arrival, point, sonar_guess, estimate_of)
 
-    def _tentative_hit(self, graph, values, k, arrival, point, sonar_guess, estimate_of, epoch):
+    def _tentative_hit(self, graph, values, k, arrival, point, sonar_guess, estimate_of):
         cfg = self.config
         # Forget tentatives that went stale.
         self.tentative = [
@@ -716,7 +713,6 @@ class GraphBuilder:
                             arr,
                             sonar_guess,
                             estimate_of,
-                            epoch,
                             guess=t["point"],
                         )
                     self.tentative = [x for x in self.tentative if x is not t]

@@ -19,13 +19,13 @@ config. One parametrized test suite runs every implementation
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import Protocol, runtime_checkable
 
 from graphslam.backend.estimate import Estimate
 from graphslam.backend.graph import SmootherConfig, smooth_online
+from graphslam.baselines.common import check_config
 from graphslam.baselines.ekf import AbeEkf, EkfConfig
 from graphslam.baselines.fastslam import FastSlam, FastSlamConfig
 from graphslam.baselines.imm import Imm, ImmConfig
@@ -60,36 +60,27 @@ def check_smoother_config(config: SmootherConfig) -> None:
 
     Raises ``ValueError`` naming the field.
     """
-    name = "SmootherConfig"
-    positive = (
-        "eof_walk_sigma_mps",
-        "initial_bias_sigma_mps",
-        "fix_window_s",
-        "relinearize_threshold",
-        "contact_prior_sigma_m",
-        "association_sigma_m",
-        "tentative_radius_m",
-        "huber_k",
-        "fixed_lag_s",
+    check_config(
+        config,
+        positive=(
+            "eof_walk_sigma_mps",
+            "initial_bias_sigma_mps",
+            "fix_window_s",
+            "relinearize_threshold",
+            "contact_prior_sigma_m",
+            "association_sigma_m",
+            "tentative_radius_m",
+            "huber_k",
+            "fixed_lag_s",
+        ),
+        integer_min={
+            "n_eof_modes": 1,
+            "confirm_hits": 1,
+            "confirm_window_pings": 1,
+            "eof_epoch_pings": 1,
+        },
     )
-    for f in positive:
-        v = getattr(config, f)
-        if v is None:
-            continue
-        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name}.{f} = {v!r} must be a finite number > 0")
-    for f in ("n_eof_modes", "confirm_hits", "confirm_window_pings"):
-        v = getattr(config, f)
-        if v is None and f == "n_eof_modes":
-            continue
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ValueError(f"{name}.{f} = {v!r} must be an integer >= 1")
-    if config.eof_epoch_pings is not None and (
-        isinstance(config.eof_epoch_pings, bool)
-        or not isinstance(config.eof_epoch_pings, int)
-        or config.eof_epoch_pings < 1
-    ):
-        raise ValueError(f"{name}.eof_epoch_pings = {config.eof_epoch_pings!r} must be >= 1")
+    name = type(config).__name__
     if config.factorization not in ("QR", "CHOLESKY"):
         raise ValueError(f"{name}.factorization = {config.factorization!r}: 'QR' or 'CHOLESKY'")
     if config.optimizer not in ("dogleg", "gauss-newton"):
