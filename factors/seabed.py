@@ -40,8 +40,7 @@ from factors.acoustic import FactorStats, SspModel
 from factors.keys import A, L, S, X
 from graphslam.acoustics.measurement import predict_fls
 from graphslam.acoustics.raytrace import invert
-
-PROFILE_FLOOR_M = 11000.0  # rays are traced in a profile continued to this depth
+from graphslam.acoustics.ssp import PROFILE_FLOOR_M
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

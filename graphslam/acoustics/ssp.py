@@ -19,6 +19,12 @@ import numpy as np
 MIN_SPEED_MPS = 1300.0
 MAX_SPEED_MPS = 1800.0
 
+#: Deeper than any ocean (m): estimated profiles are continued at constant
+#: speed down to it before inverting returns, as the simulator does where the
+#: seabed is deeper than its profile, so that a ray is not lost only because
+#: the estimate's grid stops above the seabed.
+PROFILE_FLOOR_M = 11_000.0
+
 
 @dataclass(frozen=True, eq=False)
 class SoundSpeedProfile:

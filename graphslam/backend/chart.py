@@ -35,7 +35,7 @@ import numpy as np
 import xarray as xr
 
 from graphslam.acoustics.raytrace import invert
-from graphslam.acoustics.ssp import SoundSpeedProfile
+from graphslam.acoustics.ssp import PROFILE_FLOOR_M, SoundSpeedProfile
 from graphslam.backend import s44
 from graphslam.backend.estimate import Estimate
 from graphslam.missionlog.records import MissionLog
@@ -45,11 +45,6 @@ logger = logging.getLogger(__name__)
 #: Sphere radius of the equirectangular local <-> geographic mapping (IUGG mean
 #: radius), the same as the simulated worlds use.
 EARTH_RADIUS_M = 6_371_008.8
-
-#: Estimated profiles are continued at constant speed down to this depth (m),
-#: as the simulator does where the seabed is deeper than its profile: a ray
-#: must not be lost only because the estimate's grid stops above the seabed.
-PROFILE_FLOOR_M = 11_000.0
 
 # Variances are floored at (1 mm)^2 before inverse-variance weighting, so a
 # "perfect" estimate with zero covariance still grids.
