@@ -128,6 +128,33 @@ def test_fixed_lag_stays_close_to_full_isam2(log, online):
     assert np.all(np.isfinite(lagged.position_cov_m2))
 
 
+@pytest.mark.parametrize("gap_fan", [False, True], ids=["contacts", "contacts-and-seabed"])
+def test_fixed_lag_contact_seen_again_after_it_left_the_window(log, gap_fan):
+    """A revisit under a fixed lag: both contacts (and, second case, the seabed fan)
+    go unseen for 9 s, three times the 3 s lag, so their variables leave the window;
+    their next detections start them again as new variables (no crash on a factor to a
+    marginalized key) and the restarted contacts are still where the truth is."""
+    import dataclasses
+
+    det, fan = log.detections, log.fan
+    quiet = np.arange(4, 11)  # pings 4..10: 9 s at 1.5 s per ping
+    gapped = dataclasses.replace(
+        log.without_truth(),
+        detections=det.select(~np.isin(det.ping_index, quiet)),
+        fan=fan.select(~np.isin(fan.ping_index, quiet)) if gap_fan else fan,
+    )
+    est = smooth_online(gapped, dataclasses.replace(CONFIG, fixed_lag_s=3.0))
+    assert est.info["contacts_restarted"] == 2
+    assert (est.info["seabed_patches_retired"] >= 1) == gap_fan
+    assert sorted(est.contact_id.tolist()) == sorted(set(det.detection_id.tolist()))
+    truth = log.truth.contacts
+    for j, cid in enumerate(est.contact_id):
+        i = int(np.flatnonzero(truth.contact_id == cid)[0])
+        e = est.contact_m[j] - [truth.east_m[i], truth.north_m[i], truth.depth_m[i]]
+        assert e @ np.linalg.solve(est.contact_cov_m2[j], e) < 16.3  # 99.9 % of chi2(3)
+    assert np.all(np.isfinite(est.position_m))
+
+
 def test_data_association_without_track_ids():
     """No track ids and 0.5 false alarms per ping: gating associates the detections,
     repeated hits start exactly the two real contacts, false alarms die as tentatives."""

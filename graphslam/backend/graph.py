@@ -69,6 +69,8 @@ from graphslam.missionlog import MissionLog
 log_ = logging.getLogger(__name__)
 
 NEW_CONTACT_ID = 1_000_000  # ids of contacts started by data association
+# Fixed lag: L(j) indices of contacts seen again after their variable left the window.
+REACQUIRED_VARIABLE = 1 << 40
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -131,8 +133,11 @@ class SmootherConfig:
         Online only: keep poses and biases of the last ``fixed_lag_s``
         seconds in the smoother and marginalize older ones
         (``IncrementalFixedLagSmoother``) for bounded latency on long
-        missions; contacts and the SSP epoch stay while they are observed
-        [None: full iSAM2].
+        missions; contacts and seabed patches stay while they are observed
+        within the lag, the current SSP epoch always [None: full iSAM2]. A
+        contact detected again after its variable left starts again as a
+        new variable (``GraphBuilder.retire``): the revisit does not close
+        the loop, which takes the full smoother.
     associate : bool
         Associate detections without a track id to contacts (gating) and
         start new contacts from repeated unassociated detections [True];
@@ -298,11 +303,19 @@ class GraphBuilder:
         self.ins_interval = float(np.median(dt_ins)) if dt_ins.size else 1.0
         self.heading = np.unwrap(log.ins.heading_rad)
         self.contacts_seen: dict[int, int] = {}
+        # contact id -> [(first ping, j of its variable L(j))]: one variable per contact,
+        # except under a fixed lag, where a contact seen again after its variable left
+        # the window gets a new one (see retire).
+        self.contact_vars: dict[int, list[tuple[int, int]]] = {}
+        self.retired_contacts: set[int] = set()
+        self.n_retired_patches = 0
+        self.n_restarted = 0
         self.skipped_unlabelled = 0
         self.associated = 0
         self.n_new_contacts = 0
         self.tentative: list[dict] = []
-        self.patches: dict[tuple[int, int], int] = {}
+        self.patches: dict[tuple[int, int], int] = {}  # live patch of each cell
+        self.n_patches = 0
         self.pending: dict[int, list] = {}
         self.patch_anchor: tuple[float, float] | None = None
         self._fan_rows = np.split(
@@ -528,7 +541,8 @@ class GraphBuilder:
                 plane = fit_plane(east[sel], north[sel], depth[sel], origin)
                 if plane is None:
                     continue
-                patch = len(self.patches)
+                patch = self.n_patches
+                self.n_patches += 1
                 self.patches[(ce, cn)] = patch
                 values.insert(S(patch), plane)
                 graph.add(linear.seabed_prior(patch, plane))
@@ -561,7 +575,7 @@ class GraphBuilder:
         """The acoustic factor of a detection at ping k (starting its contact if new)."""
         cfg = self.config
         epoch = self.epoch_of(k)  # a stored detection belongs to its own ping's epoch
-        if cid not in self.contacts_seen:
+        if cid not in self.contacts_seen or cid in self.retired_contacts:
             if cid in self.pending:
                 self.pending[cid].append((k, arrival))
                 return False
@@ -573,12 +587,18 @@ class GraphBuilder:
                 # eigenray to any point it could come from in the current SSP.
                 self.pending[cid] = [(k, arrival)]
                 return False
-            values.insert(L(cid), guess)
-            graph.add(linear.contact_prior(cid, guess, np.full(3, cfg.contact_prior_sigma_m)))
+            j = cid
+            if cid in self.retired_contacts:
+                j = REACQUIRED_VARIABLE + self.n_restarted
+                self.n_restarted += 1
+                self.retired_contacts.discard(cid)
+            self.contact_vars.setdefault(cid, []).append((k, j))
+            values.insert(L(j), guess)
+            graph.add(linear.contact_prior(j, guess, np.full(3, cfg.contact_prior_sigma_m)))
             found = self._seabed_patch(guess)
             if cfg.contact_on_seabed_sigma_m is not None and found is not None:
-                graph.add(on_seabed_factor(cid, *found, cfg.contact_on_seabed_sigma_m))
-            self.contacts_seen[cid] = k
+                graph.add(on_seabed_factor(j, *found, cfg.contact_on_seabed_sigma_m))
+            self.contacts_seen.setdefault(cid, k)
         extra = None
         if cfg.representation_error and self.model_of(epoch).n_coefficients:
             # Linearized once, at the guess: the noise model of a factor is fixed.
@@ -591,7 +611,7 @@ class GraphBuilder:
         graph.add(
             acoustic_factor(
                 k,
-                cid,
+                self.variable_of(cid),
                 arrival,
                 self.model_of(epoch),
                 epoch=epoch,
@@ -626,7 +646,47 @@ class GraphBuilder:
                 )
 
     def _contact_estimate(self, cid, values, estimate_of):
-        return self._estimate(L(cid), values, estimate_of)
+        return self._estimate(L(self.variable_of(cid)), values, estimate_of)
+
+    def variable_of(self, cid: int, k: int | None = None) -> int:
+        """Index j of the variable L(j) of contact ``cid`` (at ping ``k``; default its latest)."""
+        pairs = self.contact_vars[cid]
+        if k is None:
+            return pairs[-1][1]
+        return next((j for first, j in reversed(pairs) if first <= k), pairs[0][1])
+
+    def retire(self, keys) -> None:
+        """Variables that left a fixed-lag window: nothing built later may touch them.
+
+        A contact whose variable left is started again, as a new variable
+        (:data:`REACQUIRED_VARIABLE` and up), when it is detected again; a
+        seabed cell whose patch left gets a new patch; stored detections
+        (waiting contacts, tentatives) of poses that left are dropped. The
+        revisit then does not close the loop through the old variable: that
+        needs the full smoother (iSAM2 or batch), whose cost grows with the
+        mission, where the window's is bounded.
+        """
+        latest = {pairs[-1][1]: cid for cid, pairs in self.contact_vars.items()}
+        chr_l, chr_s, chr_x = (gtsam.Symbol(f(0)).chr() for f in (L, S, X))
+        oldest = -1
+        for key in keys:
+            sym = gtsam.Symbol(int(key))
+            if sym.chr() == chr_l and sym.index() in latest:
+                self.retired_contacts.add(latest[sym.index()])
+            elif sym.chr() == chr_s:
+                self.patches = {c: p for c, p in self.patches.items() if p != sym.index()}
+                self.n_retired_patches += 1
+            elif sym.chr() == chr_x:
+                oldest = max(oldest, int(sym.index()))
+        if oldest < 0:
+            return
+        for cid in list(self.pending):
+            self.pending[cid] = [hit for hit in self.pending[cid] if hit[0] > oldest]
+            if not self.pending[cid]:
+                del self.pending[cid]
+        for t in self.tentative:
+            t["hits"] = [hit for hit in t["hits"] if hit[0] > oldest]
+        self.tentative = [t for t in self.tentative if t["hits"]]
 
     def _associate(self, graph, values, k, arrivals, sonar_guess, estimate_of, epoch):
         """Gate unlabelled detections to contacts; confirm new ones on a second hit.
@@ -643,7 +703,7 @@ class GraphBuilder:
         cfg = self.config
         gate = 11.345  # chi2(3) 99 %
         ssp = self._current_profile(epoch, values, estimate_of)
-        known = sorted(self.contacts_seen)
+        known = sorted(set(self.contacts_seen) - self.retired_contacts)
         for arrival in arrivals:
             best, best_d2 = None, gate
             if known:
@@ -860,8 +920,12 @@ def _products(
         [marginal(B(k), 2) if marginal else np.full((2, 2), np.nan) for k in range(K)]
     )
     ids = np.array(sorted(builder.contacts_seen), dtype=int)
-    contact = np.array([result.atVector(L(j)) for j in ids]).reshape(-1, 3)
-    contact_cov = np.array([marginal(L(j), 3) if marginal else nan3 for j in ids]).reshape(-1, 3, 3)
+    # A contact restarted under a fixed lag reports its latest variable.
+    keys = [L(builder.variable_of(int(j))) for j in ids]
+    contact = np.array([result.atVector(key) for key in keys]).reshape(-1, 3)
+    contact_cov = np.array([marginal(key, 3) if marginal else nan3 for key in keys]).reshape(
+        -1, 3, 3
+    )
     model = builder.model
     k_coeff = model.n_coefficients
     n_epochs = builder.n_epochs()
@@ -913,7 +977,9 @@ def _products(
         info={
             "eof_group": builder.eof_group,
             "eof_group_of_epoch": list(builder.epoch_group),
-            "seabed_patches": len(builder.patches),
+            "seabed_patches": builder.n_patches,
+            "seabed_patches_retired": builder.n_retired_patches,
+            "contacts_restarted": builder.n_restarted,
             "contacts_waiting": len(builder.pending),
             "n_eof_modes": k_coeff,
             "acoustic_evaluations": builder.stats.evaluations,
@@ -1157,12 +1223,16 @@ def smooth_online(
             graph, values = builder.ping(k, current.atVector)
             new_stamps: dict[int, float] = {}
             known = current
+            leaving = []
             if lag is not None:
                 stamp = float(times[k])
                 new_stamps = {int(key): stamp for key in values.keys()}
                 new_stamps.update(
                     {int(key): stamp for key in graph.keyVector() if not frozen.exists(key)}
                 )
+                if builder.model_of(builder.epoch_of(k)).n_coefficients:
+                    # The current SSP epoch stays, measured at this ping or not.
+                    new_stamps[int(A(builder.epoch_of(k)))] = stamp
                 last_seen.update(new_stamps)
                 # Variables older than the lag leave at this update: keep their products.
                 for key, seen in list(last_seen.items()):
@@ -1171,8 +1241,10 @@ def smooth_online(
                         if config.marginals:
                             frozen_cov[key] = state.marginal(key, current.atVector(key).size)
                         del last_seen[key]
+                        leaving.append(key)
                 known = _merged(frozen, current)
             current = state.update(k, graph, values, new_stamps, known)
+            builder.retire(leaving)
             latency[k] = time.perf_counter() - t0
             if progress is not None:
                 progress(1)

@@ -669,7 +669,8 @@ def runtime_faults(builder, result) -> dict:
         model = builder.model_of(epoch)  # epochs across an EOF-group crossing differ
         coeff = result.atVector(A(epoch)) if model.n_coefficients else None
         err, *_, ok = acoustic_error(
-            arrival, model, result.atVector(X(k)), result.atVector(L(cid)), coeff
+            arrival, model, result.atVector(X(k)), result.atVector(L(builder.variable_of(cid, k))),
+            coeff,
         )
         if not ok:
             no_ray.append(row)
