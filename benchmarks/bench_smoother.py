@@ -76,9 +76,10 @@ def mission(n_pings: int, seed: int = 0):
     return simulate_mission(world, track, fls=fls, rng=np.random.default_rng(seed + 1))
 
 
-def _numpy_single(ssp, *, sonar, heading_rad, contact, elevation_hint_rad,
-                  two_way_time_hint_s, hint_sigmas, bottom_depth_m):  # fmt: skip
-    return predict_fls(
+def _numpy_single(ssp, sonar, heading_rad, contact, elevation_hint_rad, two_way_time_hint_s,
+                  hint_sigmas, bottom_depth_m=None, *, depth_m=None, speed_mps=None):  # fmt: skip
+    """``fls_single`` on the numpy reference solver (same return tuple)."""
+    pred = predict_fls(
         ssp,
         sonar_east_m=sonar[0],
         sonar_north_m=sonar[1],
@@ -93,12 +94,18 @@ def _numpy_single(ssp, *, sonar, heading_rad, contact, elevation_hint_rad,
         bottom_depth_m=bottom_depth_m,
         solver="numpy",
     )
+    label = str(pred.branch[0])
+    up = -1 if not label else int(label.startswith("up"))
+    meas = np.array([pred.two_way_time_s[0], pred.elevation_rad[0], pred.bearing_rad[0]])
+    turns = int(label.split("-")[1]) if label else -1
+    return (int(pred.n_eigenrays[0]), up, turns, meas, pred.d_sonar[0], pred.d_contact[0],
+            pred.d_speed[0])  # fmt: skip
 
 
 @contextmanager
 def numpy_eigenrays():
     """The acoustic factor on the numpy reference solver (the pre-compiled baseline)."""
-    with mock.patch.object(factors.acoustic, "predict_fls_single", _numpy_single):
+    with mock.patch.object(factors.acoustic, "fls_single", _numpy_single):
         yield
 
 

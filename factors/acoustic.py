@@ -17,14 +17,14 @@ functions capture only plain records (never the graph or the solver).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 
 from factors.keys import A, L, X
 from graphslam.acoustics import EOFBasis, SoundSpeedProfile
-from graphslam.acoustics.measurement import predict_fls_single, wrap_angle
+from graphslam.acoustics.measurement import fls_single, wrap_angle
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,6 +40,9 @@ class SspModel:
 
     basis: EOFBasis | None = None
     profile_fixed: SoundSpeedProfile | None = None
+    # The last few profiles built, by coefficient bytes: the factors of one
+    # linearization pass share a handful of coefficient vectors.
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def fixed(cls, profile: SoundSpeedProfile) -> SspModel:
@@ -63,6 +66,28 @@ class SspModel:
         if self.basis is None:
             return np.zeros((self.profile_fixed.n_nodes, 0))
         return self.basis.speed_jacobian()
+
+    def nodes(self, coefficients=None):
+        """``(profile, node depths, node speeds, speed_jacobian())`` for the coefficients.
+
+        The same as :meth:`profile` and :meth:`speed_jacobian`, memoized on the
+        coefficients' bytes (the last 8): the factors of one linearization
+        pass evaluate the same few profiles thousands of times.
+        """
+        key = b"" if self.basis is None else np.asarray(coefficients, dtype=float).tobytes()
+        hit = self._memo.get(key)
+        if hit is None:
+            prof = self.profile(coefficients)
+            hit = (
+                prof,
+                np.ascontiguousarray(prof.depth_m, dtype=float),
+                np.ascontiguousarray(prof.speed_mps, dtype=float),
+                self.speed_jacobian(),
+            )
+            if len(self._memo) >= 8:
+                self._memo.clear()
+            self._memo[key] = hit
+        return hit
 
 
 @dataclass
@@ -103,34 +128,37 @@ class FlsArrival:
 
 
 def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
-    """The prediction on the hinted branch and d(node speeds)/d(coefficients); None if none."""
-    ssp = model.profile(coefficients)
-    speed_jac = model.speed_jacobian()
-    sonar = np.asarray(sonar, dtype=float)
-    contact = np.asarray(contact, dtype=float)
-    deepest = max(sonar[2], contact[2])
-    if deepest > ssp.bottom_m:
+    """The prediction on the hinted branch: ``(meas (3,), d_sonar, d_contact, d_speed,
+    d(node speeds)/d(coefficients))``, or None without an eigenray."""
+    ssp, z0, c0, speed_jac = model.nodes(coefficients)
+    sonar_z, contact_z = float(sonar[2]), float(contact[2])
+    deepest = max(sonar_z, contact_z)
+    if deepest > z0[-1]:
         # An estimate below the modelled column (the optimizer's step, not the
         # sea): continue c(z) at its last value so the factor still pulls it
         # back; the extra node moves with the last one.
         ssp = ssp.extended_to(deepest + 1.0)
+        z0 = np.append(z0, deepest + 1.0)
+        c0 = np.append(c0, c0[-1])
         speed_jac = np.vstack([speed_jac, speed_jac[-1:]])
-    if not (ssp.top_m <= sonar[2] and ssp.top_m <= contact[2]):
+    if not (z0[0] <= sonar_z and z0[0] <= contact_z):
         return None
     # The compiled one-contact path of predict_fls (same search and branch choice).
-    pred = predict_fls_single(
+    _, up, _, meas, d_sonar, d_contact, d_speed = fls_single(
         ssp,
-        sonar=sonar,
-        heading_rad=arrival.heading_rad,
-        contact=contact,
-        elevation_hint_rad=arrival.elevation_rad,
-        two_way_time_hint_s=arrival.two_way_time_s,
-        hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
-        bottom_depth_m=max(contact[2], sonar[2]),
+        sonar,
+        arrival.heading_rad,
+        contact,
+        arrival.elevation_rad,
+        arrival.two_way_time_s,
+        (arrival.sigma_time_s, arrival.sigma_elevation_rad),
+        deepest,
+        depth_m=z0,
+        speed_mps=c0,
     )
-    if not np.isfinite(pred.two_way_time_s[0]):
+    if up < 0:
         return None
-    return pred, speed_jac
+    return meas, d_sonar, d_contact, d_speed, speed_jac
 
 
 def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
@@ -143,16 +171,15 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
     found = _predict(arrival, model, sonar, contact, coefficients)
     if found is None:
         return np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, k)), False
-    pred, speed_jac = found
+    meas, d_sonar, d_contact, d_speed, speed_jac = found
     err = np.array(
         [
-            pred.two_way_time_s[0] - arrival.two_way_time_s,
-            pred.elevation_rad[0] - arrival.elevation_rad,
-            wrap_angle(pred.bearing_rad[0] - arrival.bearing_rad),
+            meas[0] - arrival.two_way_time_s,
+            meas[1] - arrival.elevation_rad,
+            float(wrap_angle(meas[2] - arrival.bearing_rad)),
         ]
     )
-    h_coeff = pred.d_speed[0] @ speed_jac
-    return err, pred.d_sonar[0].copy(), pred.d_contact[0].copy(), h_coeff, True
+    return err, d_sonar, d_contact, d_speed @ speed_jac, True
 
 
 def representation_covariance(
@@ -170,9 +197,8 @@ def representation_covariance(
     found = _predict(arrival, model, sonar, contact, coefficients)
     if found is None:
         return None
-    pred, _ = found
     cov = model.basis.residual_cov_m2s2
-    j = pred.d_speed[0]
+    j = found[3]
     if j.shape[1] > cov.shape[0]:
         # The extra node below the grid repeats the last one.
         j = np.hstack([j[:, : cov.shape[0] - 1], j[:, cov.shape[0] - 1 :].sum(axis=1)[:, None]])
@@ -208,15 +234,23 @@ def acoustic_factor(
         )
     with_eof = model.n_coefficients > 0
     keys = [X(k), L(j)] + ([A(epoch)] if with_eof else [])
+    # The last evaluation, by its inputs: a linearization at the point where the
+    # error was just evaluated (every accepted LM step) reuses it.
+    last: list = [None, None]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
-        sonar = values.atVector(this.keys()[0])
-        contact = values.atVector(this.keys()[1])
-        coeff = values.atVector(this.keys()[2]) if with_eof else None
-        err, hs, hc, ha, ok = acoustic_error(arrival, model, sonar, contact, coeff)
-        if stats is not None:
-            stats.evaluations += 1
-            stats.inactive += int(not ok)
+        sonar = values.atVector(keys[0])
+        contact = values.atVector(keys[1])
+        coeff = values.atVector(keys[2]) if with_eof else None
+        point = sonar.tobytes() + contact.tobytes() + (coeff.tobytes() if with_eof else b"")
+        if point == last[0]:
+            err, hs, hc, ha, ok = last[1]
+        else:
+            err, hs, hc, ha, ok = acoustic_error(arrival, model, sonar, contact, coeff)
+            last[0], last[1] = point, (err, hs, hc, ha, ok)
+            if stats is not None:
+                stats.evaluations += 1
+                stats.inactive += int(not ok)
         if H is not None:
             H[0] = hs
             H[1] = hc

@@ -152,6 +152,40 @@ def test_acoustic_factor_inactive_in_shadow_zone():
     assert ha.shape == (3, 0)
 
 
+def test_acoustic_factor_reuses_only_an_evaluation_at_the_same_point():
+    """The factor keeps its last evaluation: the same point again (a linearization where
+    LM just evaluated the error) costs no eigenray; any other point is computed afresh,
+    and the cached Jacobians are those of a fresh factor at that point."""
+    arrival = _arrival()
+    stats = FactorStats()
+    factor = acoustic_factor(0, 0, arrival, MODEL, stats=stats)
+    here = _values(**{str(X(0)): SONAR, str(L(0)): CONTACT, str(A(0)): COEFF})
+    there = _values(**{str(X(0)): SONAR + [3.0, 0, 0], str(L(0)): CONTACT, str(A(0)): COEFF})
+    e_here = factor.unwhitenedError(here)
+    lin_here = factor.linearize(here)
+    assert stats.evaluations == 1
+    e_there = factor.unwhitenedError(there)
+    assert stats.evaluations == 2
+    assert not np.allclose(e_here, e_there)
+    assert_allclose(factor.unwhitenedError(here), e_here, rtol=0, atol=0)
+    assert stats.evaluations == 3
+    fresh = acoustic_factor(0, 0, arrival, MODEL).linearize(here)
+    assert_allclose(lin_here.jacobian()[0], fresh.jacobian()[0], rtol=0, atol=0)
+    # A coefficient change alone is a new point too.
+    moved = _values(**{str(X(0)): SONAR, str(L(0)): CONTACT, str(A(0)): COEFF + 0.1})
+    assert not np.allclose(factor.unwhitenedError(moved), e_here)
+
+
+def test_ssp_model_nodes_are_the_profile_and_its_jacobian():
+    prof, z0, c0, jac = MODEL.nodes(COEFF)
+    ref = MODEL.profile(COEFF)
+    assert_allclose(z0, ref.depth_m, rtol=0, atol=0)
+    assert_allclose(c0, ref.speed_mps, rtol=0, atol=0)
+    assert_allclose(jac, MODEL.speed_jacobian(), rtol=0, atol=0)
+    assert MODEL.nodes(np.array(COEFF)) is MODEL.nodes(COEFF)  # memoized by value
+    assert_allclose(MODEL.nodes(COEFF + 1.0)[2], MODEL.profile(COEFF + 1.0).speed_mps)
+
+
 def test_robust_acoustic_factor_downweights_outliers():
     arrival = _arrival()
     values = _values(

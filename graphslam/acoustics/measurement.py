@@ -343,6 +343,47 @@ def _predict_compiled(
     )
 
 
+def fls_single(
+    ssp: SoundSpeedProfile,
+    sonar,
+    heading_rad: float,
+    contact,
+    elevation_hint_rad: float,
+    two_way_time_hint_s: float,
+    hint_sigmas,
+    bottom_depth_m: float | None = None,
+    *,
+    depth_m=None,
+    speed_mps=None,
+):
+    """The compiled kernel of :func:`predict_fls_single`, raw: no prediction record.
+
+    Returns ``(count, up, n_turns, meas, d_sonar, d_contact, d_speed)``:
+    ``up`` is 1 or 0 for the branch found (-1: no eigenray, ``meas`` and
+    the Jacobians NaN), ``meas`` (two-way time, elevation, bearing), the
+    Jacobians (3, 3), (3, 3) and (3, n_nodes). ``depth_m`` and
+    ``speed_mps``, when given, are ``ssp``'s nodes as float arrays (the
+    acoustic factor keeps them, saving the conversion per call). Invalid
+    geometry raises what :func:`predict_fls` raises.
+    """
+    sx, sy, sz = float(sonar[0]), float(sonar[1]), float(sonar[2])
+    cx, cy, cz = float(contact[0]), float(contact[1]), float(contact[2])
+    bottom = cz if bottom_depth_m is None else float(bottom_depth_m)
+    z0 = ssp.depth_m if depth_m is None else depth_m
+    c0 = ssp.speed_mps if speed_mps is None else speed_mps
+    top = float(z0[0])
+    r = math.hypot(cx - sx, cy - sy)
+    if not (top <= sz <= bottom <= float(z0[-1]) and top <= cz <= bottom and r > 0.0):
+        # Raise exactly what the solver would (the messages name the field and value).
+        bottom = _fastray._check_geometry(ssp, sz, bottom)
+        _fastray._check_targets(ssp, np.array([cz]), np.array([r]), bottom)
+    return _fastray._fls_kernel(
+        z0, c0, np.array([sx, sy, sz]), float(heading_rad), np.array([cx, cy, cz]), bottom,
+        float(elevation_hint_rad), float(two_way_time_hint_s), float(hint_sigmas[0]),
+        float(hint_sigmas[1]), -1, -1, 4,
+    )  # fmt: skip
+
+
 def predict_fls_single(
     ssp: SoundSpeedProfile,
     *,
@@ -360,19 +401,9 @@ def predict_fls_single(
     are floats (NaN: none). Same result as ``predict_fls(..., solver="compiled")``
     for one contact; this is the acoustic factor's path.
     """
-    sx, sy, sz = float(sonar[0]), float(sonar[1]), float(sonar[2])
-    cx, cy, cz = float(contact[0]), float(contact[1]), float(contact[2])
-    bottom = cz if bottom_depth_m is None else float(bottom_depth_m)
-    top = ssp.top_m
-    r = math.hypot(cx - sx, cy - sy)
-    if not (top <= sz <= bottom <= ssp.bottom_m and top <= cz <= bottom and r > 0.0):
-        # Raise exactly what the solver would (the messages name the field and value).
-        bottom = _fastray._check_geometry(ssp, sz, bottom)
-        _fastray._check_targets(ssp, np.array([cz]), np.array([r]), bottom)
-    count, up, n_turns, meas, d_sonar, d_contact, d_speed = _fastray._fls_kernel(
-        ssp.depth_m, ssp.speed_mps, np.array([sx, sy, sz]), float(heading_rad),
-        np.array([cx, cy, cz]), bottom, float(elevation_hint_rad), float(two_way_time_hint_s),
-        float(hint_sigmas[0]), float(hint_sigmas[1]), -1, -1, 4,
+    count, up, n_turns, meas, d_sonar, d_contact, d_speed = fls_single(
+        ssp, sonar, heading_rad, contact, elevation_hint_rad, two_way_time_hint_s,
+        hint_sigmas, bottom_depth_m,
     )  # fmt: skip
     found = up >= 0
     d_heading = np.array([[0.0, 0.0, -1.0]]) if found else np.full((1, 3), np.nan)
