@@ -24,26 +24,28 @@ from graphslam.backend.graph import (
     _merged,
     _RecoveringSolver,
     build_ssp_model,
+    relinearization_thresholds,
     smooth_online,
 )
 from graphslam.missionlog import DepthTable
 from scenarios.world import HistoricalCast
 
 
-def _plain_isam2(config: SmootherConfig) -> gtsam.ISAM2:
+def _plain_isam2(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2:
     """The solver smooth_online starts with, built here from GTSAM alone."""
     params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(config.relinearize_threshold)
+    params.setRelinearizeThreshold(relinearization_thresholds(config, eof_modes))
     params.relinearizeSkip = 1
     params.setFactorization(config.factorization)
-    params.setOptimizationParams(gtsam.ISAM2DoglegParams())
+    if config.optimizer == "dogleg":
+        params.setOptimizationParams(gtsam.ISAM2DoglegParams())
     return gtsam.ISAM2(params)
 
 
 def _first_failure(log, config) -> tuple[int, str]:
     """Feed the builder's factors, ping by ping, to a plain iSAM2: where does it fail?"""
     builder = GraphBuilder(log.without_truth(), config)
-    isam = _plain_isam2(config)
+    isam = _plain_isam2(config, builder.eof_modes())
     lin_point = isam.getLinearizationPoint()  # noqa: F841 (as smooth_online does)
     current = gtsam.Values()
     for k in range(len(log.pings)):

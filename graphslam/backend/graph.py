@@ -71,6 +71,11 @@ log_ = logging.getLogger(__name__)
 NEW_CONTACT_ID = 1_000_000  # ids of contacts started by data association
 # Fixed lag: L(j) indices of contacts seen again after their variable left the window.
 REACQUIRED_VARIABLE = 1 << 40
+# iSAM2 relinearizes a variable when a component of its update exceeds these
+# (SmootherConfig.relinearize_threshold): positions, contacts and seabed depth in m
+# (seabed slopes: that depth over half a patch), EOF coefficients in m/s, and the
+# INS bias, which only linear factors touch, effectively never.
+RELINEARIZE_THRESHOLDS = (("x", 0.2), ("l", 0.2), ("s", 0.2), ("a", 0.05), ("b", 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -117,14 +122,22 @@ class SmootherConfig:
         A NAV fix resets the INS: tight prior β = 0 at that ping [True].
     fix_window_s : float
         A fix belongs to a ping within this time (s) [1.0].
-    relinearize_threshold : float
-        iSAM2 relinearization threshold [0.01].
+    relinearize_threshold : float or tuple of (str, float)
+        iSAM2 relinearizes a variable when a component of its update exceeds
+        this: one number for every component of every variable (GTSAM's own
+        form), or per variable kind, ``(("x", 0.2), ...)`` by the key letters
+        of :mod:`factors.keys` in their units (seabed slopes: the depth
+        threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`]. The
+        uniform 0.01 of earlier versions relinearized nearly every acoustic
+        factor at every ping.
     factorization : str
         iSAM2 factorization, "QR" (robust to ill-conditioning) or "CHOLESKY" ["QR"].
     batch_iterations : int
         Most linearizations of the batch smoother's Levenberg-Marquardt [10].
     optimizer : str
-        "dogleg" (iSAM2 with a trust region) or "gauss-newton" ["dogleg"].
+        "gauss-newton" or "dogleg" (iSAM2 with a trust region, which
+        evaluates the error of the whole graph at every update, so its
+        latency grows with the mission) ["gauss-newton"].
     contact_prior_sigma_m : float
         A weak prior (1σ, m) on each new contact around its first inversion
         [300]: it keeps the system determinate while a contact's factors are
@@ -196,11 +209,11 @@ class SmootherConfig:
     initial_bias_sigma_mps: float = 0.05
     fix_resets_bias: bool = True
     fix_window_s: float = 1.0
-    relinearize_threshold: float = 0.01
+    relinearize_threshold: float | tuple[tuple[str, float], ...] = RELINEARIZE_THRESHOLDS
     factorization: str = "QR"
     batch_iterations: int = 10
     marginals: bool = True
-    optimizer: str = "dogleg"
+    optimizer: str = "gauss-newton"
     contact_prior_sigma_m: float = 300.0
     fixed_lag_s: float | None = None
     associate: bool = True
@@ -326,6 +339,11 @@ class GraphBuilder:
             np.arange(len(log.detections)),
             np.searchsorted(log.detections.ping_index, np.arange(1, len(log.pings))),
         )
+
+    def eof_modes(self) -> list[int]:
+        """Coefficient count of every SSP epoch that has coefficients."""
+        counts = [self.model_of(e).n_coefficients for e in range(self.n_epochs())]
+        return [k for k in counts if k]
 
     # -- helpers -----------------------------------------------------------------
 
@@ -883,9 +901,33 @@ class GraphBuilder:
         return float(d0 + ge * (point[0] - origin[0]) + gn * (point[1] - origin[1]))
 
 
-def _isam_params(config: SmootherConfig) -> gtsam.ISAM2Params:
+def relinearization_thresholds(config: SmootherConfig, eof_modes=()):
+    """``config.relinearize_threshold`` as iSAM2 takes it: a float or a ``ISAM2ThresholdMap``.
+
+    ``eof_modes`` are the coefficient counts of the graph's EOF epochs: the
+    map holds one vector per key letter, so epochs of different sizes (an
+    EOF-group crossing) fall back to the smallest threshold on everything.
+    """
+    spec = config.relinearize_threshold
+    if not isinstance(spec, tuple):
+        return float(spec)
+    by_kind = dict(spec)
+    modes = set(eof_modes)
+    if len(modes) > 1:
+        return float(min(by_kind.values()))
+    half_patch = 0.5 * float(config.seabed_patch_m)
+    dims = {"x": 3, "l": 3, "b": 2, "a": modes.pop() if modes else 1}
+    out = gtsam.ISAM2ThresholdMap()
+    for kind, dim in dims.items():
+        out.insert((kind, np.full(dim, float(by_kind[kind]))))
+    d = float(by_kind["s"])
+    out.insert(("s", np.array([d, d / half_patch, d / half_patch])))
+    return out
+
+
+def _isam_params(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2Params:
     params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(config.relinearize_threshold)
+    params.setRelinearizeThreshold(relinearization_thresholds(config, eof_modes))
     params.relinearizeSkip = 1
     params.setFactorization(config.factorization)
     if config.optimizer == "dogleg":
@@ -896,10 +938,6 @@ def _isam_params(config: SmootherConfig) -> gtsam.ISAM2Params:
     if config.fixed_lag_s is not None:
         params.findUnusedFactorSlots = True
     return params
-
-
-def _isam(config: SmootherConfig) -> gtsam.ISAM2:
-    return gtsam.ISAM2(_isam_params(config))
 
 
 def _products(
@@ -1047,8 +1085,9 @@ class _RecoveringSolver:
     recovers the same way at the same ping.
     """
 
-    def __init__(self, config: SmootherConfig) -> None:
+    def __init__(self, config: SmootherConfig, eof_modes=()) -> None:
         self.config = config
+        self.eof_modes = tuple(eof_modes)
         self.factorization = config.factorization
         self.accepted = gtsam.NonlinearFactorGraph()
         self.stamps: dict[int, float] = {}  # fixed-lag: last time each key was touched
@@ -1056,7 +1095,9 @@ class _RecoveringSolver:
         self._start()
 
     def _start(self) -> None:
-        params = _isam_params(replace(self.config, factorization=self.factorization))
+        params = _isam_params(
+            replace(self.config, factorization=self.factorization), self.eof_modes
+        )
         lag = self.config.fixed_lag_s
         if lag is None:
             self.solver = gtsam.ISAM2(params)
@@ -1207,7 +1248,7 @@ def smooth_online(
         writer, replay, journal_info = Journal.open(journal, header=header, resume=resume)
         if replay:
             log_.info("%s: replaying %d journaled pings", writer.path, len(replay))
-    state = _RecoveringSolver(config)
+    state = _RecoveringSolver(config, builder.eof_modes())
     current = gtsam.Values()
     frozen = gtsam.Values()  # fixed-lag: estimates of keys that left the window
     frozen_cov: dict[int, np.ndarray] = {}
@@ -1324,7 +1365,7 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     result, summary = _levenberg_marquardt(graph, values, max_iterations=config.batch_iterations)
     isam = None
     if config.marginals:
-        isam = _isam(config)
+        isam = gtsam.ISAM2(_isam_params(config, builder.eof_modes()))
         lin_point = isam.getLinearizationPoint()  # held on purpose: no Values copies
         isam.update(graph, result)
     run_time = time.perf_counter() - t_start

@@ -19,6 +19,7 @@ config. One parametrized test suite runs every implementation
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import Protocol, runtime_checkable
@@ -66,7 +67,6 @@ def check_smoother_config(config: SmootherConfig) -> None:
             "eof_walk_sigma_mps",
             "initial_bias_sigma_mps",
             "fix_window_s",
-            "relinearize_threshold",
             "contact_prior_sigma_m",
             "association_sigma_m",
             "tentative_radius_m",
@@ -81,10 +81,31 @@ def check_smoother_config(config: SmootherConfig) -> None:
         },
     )
     name = type(config).__name__
+    _check_thresholds(name, config.relinearize_threshold)
     if config.factorization not in ("QR", "CHOLESKY"):
         raise ValueError(f"{name}.factorization = {config.factorization!r}: 'QR' or 'CHOLESKY'")
     if config.optimizer not in ("dogleg", "gauss-newton"):
         raise ValueError(f"{name}.optimizer = {config.optimizer!r}: 'dogleg' or 'gauss-newton'")
+
+
+def _check_thresholds(name: str, spec) -> None:
+    where = f"{name}.relinearize_threshold = {spec!r}"
+    if isinstance(spec, int | float) and not isinstance(spec, bool):
+        if not (math.isfinite(spec) and spec > 0):
+            raise ValueError(f"{where} must be a finite number > 0")
+        return
+    kinds = ("x", "l", "s", "a", "b")
+    try:
+        by_kind = dict(spec)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{where}: a number, or (key letter, threshold) pairs for {', '.join(kinds)}"
+        ) from None
+    if sorted(by_kind) != sorted(kinds):
+        raise ValueError(f"{where}: needs exactly the key letters {', '.join(kinds)}")
+    for kind, value in by_kind.items():
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{where}: '{kind}' must be a finite number > 0, got {value!r}")
 
 
 class Smoother:
