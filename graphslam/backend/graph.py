@@ -183,12 +183,15 @@ class SmootherConfig:
         Side of the square seabed patches, each its own plane (m) [3000];
         the grid of patches is centred on the first ping's fan.
     seabed_roughness_m : float
-        1σ of the seabed about its patch plane (m) [6.0]: three times the
+        1σ of the seabed about its patch plane (m) [10.0]: five times the
         simulated worlds' 2 m RMS, because that roughness is correlated over
-        hundreds of metres and consecutive fans see it again; with 6 m (and a
-        10 m on-seabed σ) the contact ANEES over 10 seeds of
-        sab-transit-segment is 1.39, against 4.58 with 4 m and 5 m
-        (``benchmarks/consistency_mc.py --seeds 10 --config ...``).
+        hundreds of metres and consecutive fans see it again (counted as
+        white, it makes the SSP and the contacts' σ optimistic). Contact
+        ANEES over 20 seeds of sab-transit-segment, interval [0.82, 1.20]:
+        1.01 with 10 m, 1.42 with 6 m (position ANEES 0.70 with either);
+        over seeds 41, 1-5 of seed-4.1: 1.15 with 10 m, 1.98 with 6 m,
+        interval [0.46, 1.75] (``benchmarks/consistency_mc.py [--scenario
+        ...] --config '{"seabed_roughness_m": 6}'``).
     seabed_returns_per_ping : int
         Bottom returns used per ping, spread evenly over the fan [32].
     seabed_every_pings : int
@@ -225,7 +228,7 @@ class SmootherConfig:
     contact_on_seabed_sigma_m: float | None = 10.0
     seabed: bool = True
     seabed_patch_m: float = 3000.0
-    seabed_roughness_m: float = 6.0
+    seabed_roughness_m: float = 10.0
     seabed_returns_per_ping: int = 32
     seabed_every_pings: int = 2
 
