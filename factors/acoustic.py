@@ -109,6 +109,7 @@ class FlsArrival:
     sigma_elevation_rad: float
     sigma_bearing_rad: float
     heading_rad: float
+    row: int = -1  # its row in the log's detection table (-1: not from a table)
 
     def noise_sigmas(self) -> np.ndarray:
         return np.array([self.sigma_time_s, self.sigma_elevation_rad, self.sigma_bearing_rad])
@@ -124,6 +125,7 @@ class FlsArrival:
             sigma_elevation_rad=float(detections.sigma_elevation_rad[row]),
             sigma_bearing_rad=float(detections.sigma_bearing_rad[row]),
             heading_rad=float(heading_rad),
+            row=int(row),
         )
 
 
@@ -205,6 +207,35 @@ def representation_covariance(
     return j @ cov @ j.T
 
 
+class AcousticEvaluation:
+    """:func:`acoustic_error` of one arrival, remembering its last point.
+
+    Calling it with the point it was last called with returns the stored
+    result: LM linearizes where it has just evaluated the error, and the
+    fault report evaluates the final estimate the solver evaluated last.
+    ``stats`` counts the eigenray evaluations actually made.
+    """
+
+    __slots__ = ("arrival", "model", "stats", "_point", "_result")
+
+    def __init__(self, arrival: FlsArrival, model: SspModel, stats: FactorStats | None = None):
+        self.arrival, self.model, self.stats = arrival, model, stats
+        self._point = None
+        self._result = None
+
+    def __call__(self, sonar: np.ndarray, contact: np.ndarray, coefficients=None):
+        point = sonar.tobytes() + contact.tobytes()
+        if coefficients is not None:
+            point += coefficients.tobytes()
+        if point != self._point:
+            self._result = acoustic_error(self.arrival, self.model, sonar, contact, coefficients)
+            self._point = point
+            if self.stats is not None:
+                self.stats.evaluations += 1
+                self.stats.inactive += int(not self._result[4])
+        return self._result
+
+
 def acoustic_factor(
     k: int,
     j: int,
@@ -215,13 +246,16 @@ def acoustic_factor(
     huber_k: float | None = None,
     stats: FactorStats | None = None,
     extra_cov: np.ndarray | None = None,
+    evaluation: AcousticEvaluation | None = None,
 ) -> gtsam.CustomFactor:
     """The FLS factor on X(k), L(j) (and A(epoch) when the model has EOFs).
 
     ``huber_k`` (in σ units) makes it robust against false alarms and
     outliers (``noiseModel.Robust`` with a Huber kernel). ``extra_cov``
     (3, 3) is added to the sonar's noise covariance (e.g. the
-    :func:`representation_covariance` of the SSP model).
+    :func:`representation_covariance` of the SSP model). ``evaluation``
+    (default: a new one of ``arrival``, ``model`` and ``stats``) is what the
+    factor calls; pass one to read the factor's last evaluation elsewhere.
     """
     if extra_cov is None:
         noise = gtsam.noiseModel.Diagonal.Sigmas(arrival.noise_sigmas())
@@ -234,23 +268,13 @@ def acoustic_factor(
         )
     with_eof = model.n_coefficients > 0
     keys = [X(k), L(j)] + ([A(epoch)] if with_eof else [])
-    # The last evaluation, by its inputs: a linearization at the point where the
-    # error was just evaluated (every accepted LM step) reuses it.
-    last: list = [None, None]
+    evaluate = evaluation or AcousticEvaluation(arrival, model, stats)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
         sonar = values.atVector(keys[0])
         contact = values.atVector(keys[1])
         coeff = values.atVector(keys[2]) if with_eof else None
-        point = sonar.tobytes() + contact.tobytes() + (coeff.tobytes() if with_eof else b"")
-        if point == last[0]:
-            err, hs, hc, ha, ok = last[1]
-        else:
-            err, hs, hc, ha, ok = acoustic_error(arrival, model, sonar, contact, coeff)
-            last[0], last[1] = point, (err, hs, hc, ha, ok)
-            if stats is not None:
-                stats.evaluations += 1
-                stats.inactive += int(not ok)
+        err, hs, hc, ha, _ = evaluate(sonar, contact, coeff)
         if H is not None:
             H[0] = hs
             H[1] = hc

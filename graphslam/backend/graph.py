@@ -34,6 +34,7 @@ import numpy as np
 
 from factors import linear
 from factors.acoustic import (
+    AcousticEvaluation,
     FactorStats,
     FlsArrival,
     SspModel,
@@ -326,6 +327,8 @@ class GraphBuilder:
         self.retired_contacts: set[int] = set()
         self.n_retired_patches = 0
         self.n_restarted = 0
+        # Detection row -> the evaluation its acoustic factor calls (fault report).
+        self.evaluations: dict[int, AcousticEvaluation] = {}
         self.skipped_unlabelled = 0
         self.associated = 0
         self.n_new_contacts = 0
@@ -629,6 +632,9 @@ class GraphBuilder:
             extra = representation_covariance(
                 arrival, self.model_of(epoch), sonar_guess, contact, coeff
             )
+        evaluation = AcousticEvaluation(arrival, self.model_of(epoch), self.stats)
+        if arrival.row >= 0:
+            self.evaluations[arrival.row] = evaluation
         graph.add(
             acoustic_factor(
                 k,
@@ -637,8 +643,8 @@ class GraphBuilder:
                 self.model_of(epoch),
                 epoch=epoch,
                 huber_k=cfg.huber_k,
-                stats=self.stats,
                 extra_cov=extra,
+                evaluation=evaluation,
             )
         )
         return True
@@ -1352,7 +1358,9 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     At most ``config.batch_iterations`` linearizations. Initial values
     come from a dead-reckoning sweep of the same builder; marginals, when
     asked for, from one QR iSAM2 batch update at the solution.
-    ``info["batch_iterations"]`` and ``info["batch_error"]`` say how it went.
+    ``info["batch_iterations"]``, ``info["batch_error"]`` and, per accepted
+    step, ``info["batch_errors"]`` and ``info["batch_steps"]`` (the largest
+    update component) say how it went.
     """
     config = config or SmootherConfig()
     log = log.without_truth()
@@ -1402,7 +1410,8 @@ def _levenberg_marquardt(
     drops (λ /= 10), else retries with λ *= 10. Stops when the relative or
     absolute decrease is below tolerance, λ exceeds ``max_lambda``, or after
     ``max_iterations`` linearizations. Returns the values and a summary
-    (``batch_iterations``, ``batch_error``, ``batch_initial_error``).
+    (``batch_iterations``, ``batch_error``, ``batch_initial_error``, and per
+    accepted step ``batch_errors`` and ``batch_steps``).
     """
     ordering = graph.orderingCOLAMD()
     dims = [(key, values.atVector(key).size) for key in values.keys()]
@@ -1410,6 +1419,8 @@ def _levenberg_marquardt(
     initial_error = error
     lam = initial_lambda
     iterations = 0
+    steps: list[float] = []
+    errors: list[float] = []
     while iterations < max_iterations and error > absolute_tolerance:
         linear = graph.linearize(values)
         iterations += 1
@@ -1438,6 +1449,8 @@ def _levenberg_marquardt(
             break
         decrease = error - trial_error
         converged = decrease <= relative_tolerance * error or decrease <= absolute_tolerance
+        steps.append(float(max((np.abs(delta.at(key)).max() for key, _ in dims), default=0.0)))
+        errors.append(float(trial_error))
         values, error = trial, trial_error
         lam = max(lam / lambda_factor, 1e-10)
         if converged:
@@ -1446,5 +1459,7 @@ def _levenberg_marquardt(
         "batch_iterations": iterations,
         "batch_error": float(error),
         "batch_initial_error": float(initial_error),
+        "batch_errors": errors,
+        "batch_steps": steps,
     }
     return values, summary

@@ -668,10 +668,13 @@ def runtime_faults(builder, result) -> dict:
         epoch = builder.epoch_of(k)
         model = builder.model_of(epoch)  # epochs across an EOF-group crossing differ
         coeff = result.atVector(A(epoch)) if model.n_coefficients else None
-        err, *_, ok = acoustic_error(
-            arrival, model, result.atVector(X(k)), result.atVector(L(builder.variable_of(cid, k))),
-            coeff,
-        )
+        sonar, contact = result.atVector(X(k)), result.atVector(L(builder.variable_of(cid, k)))
+        # The factor's own evaluation: free where the solver evaluated it last.
+        evaluate = builder.evaluations.get(int(row))
+        if evaluate is not None:
+            err, *_, ok = evaluate(sonar, contact, coeff)
+        else:
+            err, *_, ok = acoustic_error(arrival, model, sonar, contact, coeff)
         if not ok:
             no_ray.append(row)
             continue
