@@ -287,12 +287,12 @@ def acoustic_factor(
 
 def velocimeter_error(speed_mps: float, model: SspModel, sonar, coefficients):
     """Residual c(z; a) - c_measured and Jacobians by sonar position (1,3) and a (1,k)."""
-    ssp = model.profile(coefficients)
+    ssp, _, _, speed_jac = model.nodes(coefficients)
     z = float(np.clip(sonar[2], ssp.top_m, ssp.bottom_m))
     err = np.array([float(ssp.speed(z)) - speed_mps])
     h_x = np.zeros((1, 3))
     h_x[0, 2] = float(ssp.gradient(z))
-    h_a = ssp.interpolation_weights([z]) @ model.speed_jacobian()
+    h_a = ssp.interpolation_weights([z]) @ speed_jac
     return err, h_x, h_a
 
 
@@ -305,14 +305,19 @@ def velocimeter_factor(
             "velocimeter_factor needs an EOF model (a fixed profile has nothing to estimate)"
         )
     noise = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_mps))
+    keys = [X(k), A(epoch)]
+    last: list = [None, None]  # the last evaluation, by its point (as the acoustic factor)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
-        sonar = values.atVector(this.keys()[0])
-        coeff = values.atVector(this.keys()[1])
-        err, h_x, h_a = velocimeter_error(speed_mps, model, sonar, coeff)
+        sonar = values.atVector(keys[0])
+        coeff = values.atVector(keys[1])
+        point = sonar[2:].tobytes() + coeff.tobytes()
+        if point != last[0]:
+            last[0], last[1] = point, velocimeter_error(speed_mps, model, sonar, coeff)
+        err, h_x, h_a = last[1]
         if H is not None:
             H[0] = h_x
             H[1] = h_a
         return err
 
-    return gtsam.CustomFactor(noise, [X(k), A(epoch)], error)
+    return gtsam.CustomFactor(noise, keys, error)

@@ -84,7 +84,7 @@ class _Inversion:
 
 
 def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inversion:
-    ssp = model.profile(coefficients)
+    ssp = model.nodes(coefficients)[0]
     n_nodes = ssp.n_nodes
     sonar = np.asarray(sonar, dtype=float)
     m = len(returns)
@@ -297,16 +297,20 @@ def seabed_factor(
     if with_eof:
         keys.append(A(epoch))
     noise = gtsam.noiseModel.Unit.Create(m)
+    # The last evaluation, by its point: LM linearizes where it just evaluated.
+    last: list = [None, None]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
-        ks = this.keys()
-        sonar = values.atVector(ks[0])
-        plane = values.atVector(ks[1])
-        coeff = values.atVector(ks[2]) if with_eof else None
-        err, h_s, h_p, h_a, ok = seabed_error(sub, model, sonar, plane, coeff)
-        if stats is not None:
-            stats.evaluations += 1
-            stats.inactive += int(not ok.all())
+        sonar = values.atVector(keys[0])
+        plane = values.atVector(keys[1])
+        coeff = values.atVector(keys[2]) if with_eof else None
+        point = sonar.tobytes() + plane.tobytes() + (coeff.tobytes() if with_eof else b"")
+        if point != last[0]:
+            last[0], last[1] = point, seabed_error(sub, model, sonar, plane, coeff)
+            if stats is not None:
+                stats.evaluations += 1
+                stats.inactive += int(not last[1][4].all())
+        err, h_s, h_p, h_a, ok = last[1]
         u, scale = _huber_rows(err * w, huber_k)
         if H is not None:
             f = (scale * w)[:, None]

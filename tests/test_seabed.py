@@ -122,6 +122,28 @@ def test_seabed_factor_jacobians_against_numerical_derivatives():
     assert factor.dim() == len(ret)
 
 
+def test_seabed_factor_reuses_only_an_evaluation_at_the_same_point():
+    """As the acoustic factor: the same point again costs no inversion; a move of the
+    sonar, the plane or the coefficients is evaluated afresh."""
+    ret = _fan(MODEL.profile(COEFF))
+    sig = seabed_sigmas(ret, MODEL, SONAR, PLANE, COEFF, roughness_m=2.0)
+    stats = FactorStats()
+    factor = seabed_factor(0, 0, ret, MODEL, sig, huber_k=None, stats=stats)
+
+    def at(sonar=SONAR, plane=PLANE, coeff=COEFF):
+        return _values(**{str(X(0)): sonar, str(S(0)): plane, str(A(0)): coeff})
+
+    first = factor.unwhitenedError(at())
+    factor.linearize(at())
+    assert stats.evaluations == 1
+    moves = [at(sonar=SONAR + [0, 0, 0.5]), at(plane=PLANE + [1.0, 0, 0]), at(coeff=COEFF + 0.2)]
+    for n, values in enumerate(moves, start=2):
+        assert not np.allclose(factor.unwhitenedError(values), first)
+        assert stats.evaluations == n
+    fresh = seabed_factor(0, 0, ret, MODEL, sig, huber_k=None)
+    assert_allclose(factor.unwhitenedError(at()), fresh.unwhitenedError(at()), rtol=0, atol=0)
+
+
 def test_seabed_factor_jacobians_with_the_huber_kernel():
     truth = MODEL.profile(COEFF)
     ret = _fan(truth)
