@@ -38,8 +38,8 @@ import numpy as np
 
 from factors.acoustic import FactorStats, SspModel
 from factors.keys import A, L, S, X
+from graphslam.acoustics import _fastray
 from graphslam.acoustics.measurement import predict_fls
-from graphslam.acoustics.raytrace import invert
 from graphslam.acoustics.ssp import PROFILE_FLOOR_M
 
 
@@ -106,7 +106,7 @@ def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inver
     if not ssp.top_m <= sonar[2]:
         return empty
     deep = ssp.extended_to(PROFILE_FLOOR_M)
-    r, z = invert(
+    r, z = _fastray.invert(
         deep,
         source_depth_m=float(sonar[2]),
         two_way_time_s=returns.two_way_time_s,

@@ -13,8 +13,13 @@ from numpy.testing import assert_allclose
 
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.acoustics._fastray import eigenrays_table, nearest_eigenray
+from graphslam.acoustics._fastray import invert as fast_invert
+from graphslam.acoustics._fastray import trace_to_time as fast_trace_to_time
 from graphslam.acoustics.eigenray import eigenrays_many
 from graphslam.acoustics.measurement import predict_fls, predict_fls_single
+from graphslam.acoustics.raytrace import invert, trace_to_time
+
+ISO = SoundSpeedProfile(depth_m=[0.0, 100.0, 700.0], speed_mps=[1500.0, 1500.0, 1500.0])
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
@@ -268,3 +273,167 @@ def test_source_on_the_first_or_last_node(where):
     assert len(fast) == 1
     assert_allclose(fast.travel_time_s, np.hypot(400.0, 30.0 - src) / 1500.0, rtol=1e-12)
     _assert_same_table(eigenrays_many(ssp, **kw), fast)
+
+
+# ---------------------------------------------------------------------------
+# the compiled time walk (seabed inversion) against raytrace.trace_to_time / invert
+# ---------------------------------------------------------------------------
+
+
+def _walk_profile(rng, kind):
+    """A column from the surface: a surface minimum (duct), a deep channel or strong gradients."""
+    bottom = float(rng.uniform(500.0, 4000.0))
+    n = int(rng.integers(4, 40))
+    z = np.concatenate([[0.0], np.sort(rng.uniform(1.0, bottom - 1.0, n - 2)), [bottom]])
+    z = np.unique(np.round(z, 3))
+    if kind == "surface-minimum":
+        c = 1490.0 + rng.uniform(0.005, 0.06) * z + rng.normal(0.0, 0.2, z.size)
+    elif kind == "deep-channel":
+        axis = rng.uniform(0.2, 0.8) * bottom
+        eta = 2.0 * (z - axis) / 1300.0
+        c = 1490.0 * (1.0 + 0.00737 * (eta - 1.0 + np.exp(-eta))) + rng.normal(0.0, 0.1, z.size)
+    else:  # strong, alternating gradients and sometimes a layer of zero gradient
+        c = 1500.0 + np.cumsum(rng.normal(0.0, 12.0, z.size))
+        if rng.random() < 0.5:
+            k = int(rng.integers(0, z.size - 1))
+            c[k + 1] = c[k]
+    return SoundSpeedProfile(depth_m=z, speed_mps=np.clip(c, 1420.0, 1600.0))
+
+
+def _walk_rays(rng, ssp, zs):
+    """Elevations up and down, flat, vertical and grazing a node; times from 0 to far beyond."""
+    c_s = float(np.interp(zs, ssp.depth_m, ssp.speed_mps))
+    ratio = c_s / ssp.speed_mps
+    # The launch angle whose ray turns exactly at a faster node (and just either side of it).
+    graze = np.arccos(ratio[ratio < 1.0])[:4]
+    graze = np.concatenate([graze, graze * (1 + 1e-9), graze * (1 - 1e-9)])
+    graze = np.concatenate([graze, -graze])
+    special = np.array([0.0, -0.0, 1e-12, -1e-12, np.pi / 2, -np.pi / 2, 2.0, -2.0])
+    theta = np.concatenate([rng.uniform(-np.pi / 2, np.pi / 2, 30), rng.normal(0.0, 0.05, 20),
+                            graze, special])  # fmt: skip
+    span = 2.0 * ssp.bottom_m / 1500.0
+    t = rng.uniform(0.0, 3.0 * span, theta.size)
+    t[::7] = rng.uniform(0.0, 0.1 * span, t[::7].size)  # short: mostly still in the column
+    t[:4] = [0.0, np.nan, -1.0, np.inf]  # a zero-length path and three invalid targets
+    return theta, t
+
+
+def _assert_same_point(ref, fast):
+    for name in ("range_m", "depth_m", "time_s", "elevation_rad"):
+        a, b = getattr(ref, name), getattr(fast, name)
+        assert a.shape == b.shape, name
+        assert np.array_equal(np.isnan(a), np.isnan(b)), name
+    assert_allclose(fast.range_m, ref.range_m, rtol=1e-9, atol=1e-6)
+    assert_allclose(fast.depth_m, ref.depth_m, rtol=1e-9, atol=1e-6)
+    assert_allclose(fast.time_s, ref.time_s, rtol=0, atol=0)
+    assert_allclose(fast.elevation_rad, ref.elevation_rad, rtol=0, atol=1e-9)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("kind", ["surface-minimum", "deep-channel", "strong-gradients"])
+@pytest.mark.parametrize("seed", range(4), ids=lambda s: f"seed{s}")
+def test_time_walk_matches_numpy_on_random_columns(kind, seed):
+    """Same bottom point (or NaN) as the numpy walker, with and without surface reflection,
+    for rays that turn, reach the surface, leave through the bottom or stay in the column."""
+    rng = np.random.default_rng(100 + seed)
+    seen = dict(finite=0, nan=0, turned=0, reflected=0, left=0)
+    for _ in range(3):
+        ssp = _walk_profile(rng, kind)
+        where = rng.random()
+        if where < 0.15:
+            zs = 0.0
+        elif where < 0.4:
+            zs = float(ssp.depth_m[rng.integers(1, ssp.n_nodes)])  # on a node (or the bottom)
+        else:
+            zs = float(rng.uniform(0.0, ssp.bottom_m))
+        theta, t = _walk_rays(rng, ssp, zs)
+        kw = dict(source_depth_m=zs, elevation_rad=theta, time_s=t)
+        pts = {}
+        for reflect in (False, True):
+            ref = trace_to_time(ssp, **kw, reflect_surface=reflect)
+            fast = fast_trace_to_time(ssp, **kw, reflect_surface=reflect)
+            _assert_same_point(ref, fast)
+            r, z = fast_invert(ssp, source_depth_m=zs, two_way_time_s=2.0 * t,
+                               elevation_rad=theta, reflect_surface=reflect)  # fmt: skip
+            r_ref, z_ref = invert(ssp, source_depth_m=zs, two_way_time_s=2.0 * t,
+                                  elevation_rad=theta, reflect_surface=reflect)  # fmt: skip
+            assert np.array_equal(np.isnan(r), np.isnan(r_ref))
+            assert_allclose(r, r_ref, rtol=1e-9, atol=1e-6)
+            assert_allclose(z, z_ref, rtol=1e-9, atol=1e-6)
+            pts[reflect] = fast
+        ok = np.isfinite(pts[False].range_m)
+        seen["finite"] += int(ok.sum())
+        seen["nan"] += int((~ok).sum())
+        launched_up = np.clip(theta, -1.5, 1.5) > 0
+        seen["turned"] += int((ok & ((pts[False].elevation_rad > 0) != launched_up)).sum())
+        seen["reflected"] += int((~ok & np.isfinite(pts[True].range_m)).sum())
+        seen["left"] += int((~ok & np.isfinite(t) & (t >= 0)).sum())
+    assert min(seen.values()) > 0, seen
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_time_walk_trapped_rays_and_the_step_bound():
+    """Rays trapped in a channel for a long time: the numpy walker gives up after its step
+    bound (NaN) and so does the compiled one, at the same times."""
+    z = np.linspace(0.0, 2000.0, 21)
+    ssp = SoundSpeedProfile(depth_m=z, speed_mps=1480.0 + 0.03 * np.abs(z - 1000.0))
+    theta = np.radians(np.repeat([-3.0, -1.0, 0.0, 2.0, 4.0], 40))
+    t = np.tile(np.geomspace(1.0, 3000.0, 40), 5)
+    kw = dict(source_depth_m=950.0, elevation_rad=theta, time_s=t)
+    ref = trace_to_time(ssp, **kw)
+    fast = fast_trace_to_time(ssp, **kw)
+    _assert_same_point(ref, fast)
+    ok = np.isfinite(fast.range_m)
+    assert ok.any()  # both sides of the bound
+    assert not ok.all()
+    assert np.all(np.abs(fast.depth_m[ok] - 1000.0) < 1000.0)
+
+
+def test_time_walk_isovelocity_straight_lines_and_surface_image():
+    """c t along a line, the horizontal launch included; reflected: the mirror image."""
+    theta = np.radians([-89.0, -60.0, -30.0, -5.0, 0.0, 5.0, 30.0, 60.0, 89.0])
+    t = 0.05
+    pt = fast_trace_to_time(ISO, source_depth_m=30.0, elevation_rad=theta, time_s=t)
+    depth = 30.0 - 1500.0 * t * np.sin(theta)
+    up = depth < 0.0  # these reached the surface first
+    assert up.sum() == 3
+    assert np.all(np.isnan(pt.range_m[up]))
+    assert_allclose(pt.range_m[~up], 1500.0 * t * np.cos(theta[~up]), rtol=0, atol=1e-9)
+    assert_allclose(pt.depth_m[~up], depth[~up], rtol=0, atol=1e-9)
+    assert_allclose(pt.elevation_rad[~up], theta[~up], rtol=0, atol=1e-9)
+    refl = fast_trace_to_time(ISO, source_depth_m=30.0, elevation_rad=theta, time_s=t,
+                              reflect_surface=True)  # fmt: skip
+    assert_allclose(refl.range_m, 1500.0 * t * np.cos(theta), rtol=0, atol=1e-9)
+    assert_allclose(refl.depth_m, np.abs(depth), rtol=0, atol=1e-9)
+    r, z = fast_invert(ISO, source_depth_m=300.0, two_way_time_s=2 * t, elevation_rad=theta)
+    assert_allclose(r, 1500.0 * t * np.cos(theta), rtol=0, atol=1e-9)
+    assert_allclose(z, 300.0 - 1500.0 * t * np.sin(theta), rtol=0, atol=1e-9)
+    assert np.isnan(fast_invert(ISO, source_depth_m=300.0, two_way_time_s=2.0,
+                                elevation_rad=-0.5)[0])  # fmt: skip
+    # Vertical rays (clipped to 1e-9 rad off 90 deg): exact depth; the walkers clip the
+    # vertical sine at 1 - 1e-16, which leaves ~1e-6 m of range, the same in both.
+    vert = np.array([-np.pi / 2, np.pi / 2])
+    kw = dict(source_depth_m=300.0, elevation_rad=vert, time_s=t, reflect_surface=True)
+    pt = fast_trace_to_time(ISO, **kw)
+    _assert_same_point(trace_to_time(ISO, **kw), pt)
+    assert_allclose(pt.depth_m, [375.0, 225.0], rtol=0, atol=1e-9)
+    assert np.all(np.abs(pt.range_m) < 1e-5)
+
+
+def test_time_walk_shapes_and_errors_like_numpy():
+    ssp = SoundSpeedProfile(depth_m=[10.0, 100.0, 300.0], speed_mps=[1500.0, 1490.0, 1495.0])
+    kw = dict(source_depth_m=50.0, elevation_rad=np.array([[-0.2], [0.1]]), time_s=[0.05, 0.1, 0.2])
+    ref, fast = trace_to_time(ssp, **kw), fast_trace_to_time(ssp, **kw)
+    assert fast.range_m.shape == (2, 3)
+    _assert_same_point(ref, fast)
+    one = fast_trace_to_time(ssp, source_depth_m=50.0, elevation_rad=-0.2, time_s=0.05)
+    assert one.range_m.shape == ()
+    _assert_same_point(trace_to_time(ssp, source_depth_m=50.0, elevation_rad=-0.2, time_s=0.05),
+                       one)  # fmt: skip
+    for bad, match in ((dict(source_depth_m=400.0), "source depth"),
+                       (dict(reflect_surface=True), "surface reflection")):  # fmt: skip
+        args = {"source_depth_m": 50.0, "elevation_rad": 0.0, "time_s": 0.1, **bad}
+        with pytest.raises(ValueError, match=match):
+            trace_to_time(ssp, **args)
+        with pytest.raises(ValueError, match=match):
+            fast_trace_to_time(ssp, **args)

@@ -22,6 +22,12 @@ targets: each target recomputes the launch-grid table. For many targets
 compiled code. Record types and the branch-choice contract are those of
 :mod:`graphslam.acoustics.eigenray` and
 :func:`graphslam.acoustics.measurement.predict_fls`.
+
+The seabed factor's inversion of bottom returns has its twin here too:
+:func:`trace_to_time` and :func:`invert` walk launched rays to a travel
+time exactly as :func:`graphslam.acoustics.raytrace._walk` does in mode
+"time" (same medium, launch, flat-launch sign, surface reflection, layer
+closed forms and step bound), one ray at a time in compiled code.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ import numpy as np
 from numba import njit
 
 from graphslam.acoustics.eigenray import _END_REL, _THETA_MAX, EigenrayTable
+from graphslam.acoustics.raytrace import RayPoint, _elevation_from_sigma, _launch, _Medium
 from graphslam.acoustics.ssp import SoundSpeedProfile
 
 _ONE_MINUS = float(np.nextafter(1.0, 0.0))
@@ -1287,3 +1294,169 @@ def _fls_kernel(
         d_speed[1, i] = d[6 + n0 + i]
         d_speed[2, i] = 0.0
     return count, (1 if up else 0), int(row[2]), meas, d_sonar, d_contact, d_speed
+
+
+# ---------------------------------------------------------------------------
+# launched rays to a travel time: the compiled twin of raytrace._walk(..., "time")
+# ---------------------------------------------------------------------------
+
+
+@njit(**_JIT)
+def _sinh_ratio(x):
+    if abs(x) < 1e-4:
+        x2 = x * x
+        return 1.0 + x2 / 6.0 + x2 * x2 / 120.0
+    return np.sinh(x) / x
+
+
+@njit(**_JIT)
+def _time_walk_kernel(z, c, grad, src, reflect, p, sigma0, target, max_iter):
+    """raytrace._walk(medium, θ, target, "time") ray by ray: (range, depth, time, sigma).
+
+    ``p`` and ``sigma0`` are the launch of :func:`raytrace._launch` (flattened);
+    the steps, their closed forms and the iteration bound are those of the
+    vectorized walker, so a ray still walking after ``max_iter`` layer steps
+    (the walker's ``8 * max_steps`` loop passes) gives NaN as there.
+    """
+    n_ray = p.size
+    n_layers = grad.size
+    n_nodes = c.size
+    out_r = np.full(n_ray, np.nan)
+    out_z = np.full(n_ray, np.nan)
+    out_t = np.full(n_ray, np.nan)
+    out_s = np.full(n_ray, np.nan)
+    # A horizontal launch bends toward the slower side; give it that sign.
+    below_slower = src + 1 < n_nodes and c[min(src + 1, n_nodes - 1)] < c[src]
+    above_slower = src > 0 and c[max(src - 1, 0)] < c[src]
+    flat_sigma = -1e-300 if (above_slower and not below_slower) else 1e-300
+    lo_clip = -1 + 1e-16
+    hi_clip = 1 - 1e-16
+    for i in range(n_ray):
+        tg = target[i]
+        if not (np.isfinite(tg) and tg >= 0.0):
+            continue
+        pp = p[i]
+        sg = sigma0[i]
+        if sg == 0.0:
+            sg = flat_sigma
+        nd = src
+        r = 0.0
+        t = 0.0
+        for _ in range(max_iter):
+            down = sg > 0
+            if reflect and not down and nd == 0:
+                # Specular reflection at a pressure-release sea surface.
+                sg = -sg
+                down = True
+            layer = nd if down else nd - 1
+            if layer < 0 or layer >= n_layers:
+                break
+            c_a = c[nd]
+            far = nd + 1 if down else nd - 1
+            c_far = c[far]
+            g = grad[layer]
+            h = abs(z[far] - z[nd])
+            s_a = abs(sg)
+            turns = pp * c_far >= 1.0
+            s_far = _vsine(pp, c_far)
+            if turns:
+                trn_r, trn_t, _ = _turn(pp, c_a, s_a, c_far, h, True)
+                full_r = 2.0 * trn_r
+                full_t = 2.0 * trn_t
+            else:
+                full_r = _seg_range(pp, c_a, c_far, s_a, s_far, h)[0]
+                full_t = _seg_time(pp, c_a, c_far, s_a, s_far, h)
+            rem = tg - t
+            if rem <= full_t:
+                # Finishes inside this layer (raytrace._in_layer_by_time).
+                u_a = np.arctanh(_clip(sg, lo_clip, hi_clip))
+                u_b = u_a - g * rem
+                sech_b = 1.0 / np.cosh(u_b)
+                dr = rem * _sinh_ratio(g * rem) * c_a * sech_b
+                dz = np.sinh(0.5 * (u_a + u_b)) * rem * _sinh_ratio(0.5 * g * rem) * c_a * sech_b
+                out_t[i] = tg
+                out_r[i] = r + dr
+                out_z[i] = z[nd] + dz
+                out_s[i] = np.tanh(u_b)
+                break
+            r += full_r
+            t += full_t
+            if turns:
+                sg = -sg
+            else:
+                nd = far
+                sg = _sign(sg) * s_far
+    return out_r, out_z, out_t, out_s
+
+
+def _walk_time(medium, elevation_rad, time_s):
+    """Compiled ``raytrace._walk(medium, elevation_rad, time_s, "time")[:4]`` (same shapes)."""
+    th, p, sigma0 = _launch(medium, elevation_rad)
+    target = np.asarray(time_s, dtype=float)
+    th, p, sigma0, target = np.broadcast_arrays(th, p, sigma0, target)
+    shape = th.shape
+    n_layers = medium.z.size - 1
+    out = _time_walk_kernel(
+        np.ascontiguousarray(medium.z, dtype=float),
+        np.ascontiguousarray(medium.c, dtype=float),
+        np.ascontiguousarray(medium.gradient, dtype=float),
+        int(medium.source_node),
+        bool(medium.reflect_surface),
+        np.ascontiguousarray(p.ravel(), dtype=float),
+        np.ascontiguousarray(sigma0.ravel(), dtype=float),
+        np.ascontiguousarray(target.ravel(), dtype=float),
+        8 * (4 * n_layers + 16),
+    )
+    return tuple(a.reshape(shape) for a in out)
+
+
+def trace_to_time(
+    ssp: SoundSpeedProfile,
+    *,
+    source_depth_m: float,
+    elevation_rad,
+    time_s,
+    reflect_surface: bool = False,
+):
+    """Compiled twin of :func:`graphslam.acoustics.raytrace.trace_to_time` (same arguments).
+
+    Returns the same :class:`~graphslam.acoustics.raytrace.RayPoint`: range,
+    depth, one-way time and local elevation after ``time_s``, NaN where the
+    ray leaves the profile first or the time is not finite and >= 0.
+
+    Examples
+    --------
+    >>> ssp = SoundSpeedProfile(depth_m=[0.0, 500.0], speed_mps=[1500.0, 1500.0])
+    >>> pt = trace_to_time(ssp, source_depth_m=50.0, elevation_rad=-np.pi / 6, time_s=0.2)
+    >>> round(float(pt.range_m), 6), round(float(pt.depth_m), 6)
+    (259.807621, 200.0)
+    """
+    medium = _Medium.build(ssp, source_depth_m, reflect_surface)
+    r, z, t, sigma = _walk_time(medium, elevation_rad, time_s)
+    return RayPoint(range_m=r, depth_m=z, time_s=t, elevation_rad=_elevation_from_sigma(sigma))
+
+
+def invert(
+    ssp: SoundSpeedProfile,
+    *,
+    source_depth_m: float,
+    two_way_time_s,
+    elevation_rad,
+    reflect_surface: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled twin of :func:`graphslam.acoustics.raytrace.invert`: (range_m, depth_m).
+
+    Each return (τ two-way, θ at the sonar) is the launched ray after τ/2;
+    NaN where it leaves the profile (or reaches the surface without
+    ``reflect_surface``).
+
+    Examples
+    --------
+    >>> ssp = SoundSpeedProfile(depth_m=[0.0, 500.0], speed_mps=[1500.0, 1500.0])
+    >>> r, z = invert(ssp, source_depth_m=0.0, two_way_time_s=0.4, elevation_rad=-np.pi / 2 + 1e-9)
+    >>> round(float(z), 6)
+    300.0
+    """
+    medium = _Medium.build(ssp, source_depth_m, reflect_surface)
+    r, z, _, _ = _walk_time(medium, elevation_rad, 0.5 * np.asarray(two_way_time_s, dtype=float))
+    return r, z
