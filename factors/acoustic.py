@@ -17,6 +17,7 @@ functions capture only plain records (never the graph or the solver).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import gtsam
@@ -24,7 +25,7 @@ import numpy as np
 
 from factors.keys import A, L, X
 from graphslam.acoustics import EOFBasis, SoundSpeedProfile
-from graphslam.acoustics.measurement import fls_single, wrap_angle
+from graphslam.acoustics.measurement import fls_single
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,6 +130,11 @@ class FlsArrival:
         )
 
 
+def _wrap(angle: float) -> float:
+    """:func:`graphslam.acoustics.measurement.wrap_angle` of one float, without numpy."""
+    return math.pi - (math.pi - angle) % (2.0 * math.pi)
+
+
 def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
     """The prediction on the hinted branch: ``(meas (3,), d_sonar, d_contact, d_speed,
     d(node speeds)/d(coefficients))``, or None without an eigenray."""
@@ -178,7 +184,7 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
         [
             meas[0] - arrival.two_way_time_s,
             meas[1] - arrival.elevation_rad,
-            float(wrap_angle(meas[2] - arrival.bearing_rad)),
+            _wrap(float(meas[2]) - arrival.bearing_rad),
         ]
     )
     return err, d_sonar, d_contact, d_speed @ speed_jac, True

@@ -319,3 +319,13 @@ def test_odometry_noise_grows_over_an_ins_gap():
     ratio = odometry_sigma(gapped, k) / odometry_sigma(log, k)
     # sqrt(gap / sample interval) = sqrt(9 / 1) = 3 on the white part.
     assert 2.0 < ratio < 3.5
+
+
+def test_scalar_wrap_is_wrap_angle():
+    """The acoustic factor's scalar bearing wrap is measurement.wrap_angle exactly."""
+    from factors.acoustic import _wrap
+    from graphslam.acoustics.measurement import wrap_angle
+
+    angles = np.r_[np.random.default_rng(3).uniform(-20, 20, 2000), np.pi, -np.pi, 0.0, 3 * np.pi]
+    assert_allclose([_wrap(float(a)) for a in angles], wrap_angle(angles), rtol=0, atol=0)
+    assert _wrap(-np.pi) == np.pi  # (-π, π]
