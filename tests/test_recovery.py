@@ -246,3 +246,26 @@ def test_a_ping_that_no_remedy_can_solve_is_dropped_and_logged(caplog):
     np.testing.assert_allclose(estimate.atVector(X(20)), [20.0, 0.0, 50.0], atol=1e-6)
     np.testing.assert_allclose(estimate.atVector(X(29)), [29.0, 0.0, 50.0], atol=1e-6)
     assert np.isfinite(estimate.atVector(B(29))).all()
+
+
+def test_batch_lm_rejects_a_step_into_values_a_factor_refuses():
+    """A factor that raises at the trial values (as an EOF step to a profile outside the
+    physical speeds does) makes LM reject the step and shrink it, not crash."""
+    from graphslam.backend.graph import _levenberg_marquardt
+
+    def refuses_beyond_five(this, values, H):
+        x = values.atVector(this.keys()[0])
+        if x[0] > 5.0:
+            raise ValueError(f"x(0) = {x[0]:.3f} is outside the physical range")
+        if H is not None:
+            H[0] = np.eye(1)
+        return x - 10.0  # pulls toward 10, beyond what the factor accepts
+
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [X(0)], refuses_beyond_five))
+    values = gtsam.Values()
+    values.insert(X(0), np.zeros(1))
+    result, summary = _levenberg_marquardt(graph, values, max_iterations=20)
+    x = float(result.atVector(X(0))[0])
+    assert 4.0 < x <= 5.0  # as far as it may go
+    assert summary["batch_error"] < summary["batch_initial_error"]

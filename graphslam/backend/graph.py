@@ -1141,14 +1141,14 @@ class _RecoveringSolver:
         check = list(values.keys()) + list(graph.keyVector())
         try:
             estimate = self._apply(graph, values, stamps, check)
-        except RuntimeError as exc:
+        except (RuntimeError, ValueError) as exc:  # ValueError: a factor refused them
             estimate = self._recover(k, graph, values, stamps, known, exc)
         else:
             self.accepted.push_back(graph)
         self.stamps.update(stamps)
         return estimate
 
-    def _recover(self, k, graph, values, stamps, known, first: RuntimeError) -> gtsam.Values:
+    def _recover(self, k, graph, values, stamps, known, first: Exception) -> gtsam.Values:
         init = gtsam.Values(known)
         init.insert(values)
         remedies = []
@@ -1172,7 +1172,7 @@ class _RecoveringSolver:
             full.push_back(priors)
             try:
                 estimate = self._apply(full, init, all_stamps, list(init.keys()))
-            except RuntimeError as exc:
+            except (RuntimeError, ValueError) as exc:
                 log_.warning("ping %d: remedy %s failed too: %s", k, remedy, _error_text(exc))
                 continue
             self.accepted.push_back(kept)
@@ -1407,7 +1407,8 @@ def _levenberg_marquardt(
     factor), adds √λ I on every variable, solves by multifrontal
     elimination in a fixed COLAMD ordering (QR where Cholesky finds the
     system indeterminate) and accepts the step if the nonlinear error
-    drops (λ /= 10), else retries with λ *= 10. Stops when the relative or
+    drops (λ /= 10), else retries with λ *= 10 (also when a factor raises
+    ``ValueError`` or ``RuntimeError`` at the trial values). Stops when the relative or
     absolute decrease is below tolerance, λ exceeds ``max_lambda``, or after
     ``max_iterations`` linearizations. Returns the values and a summary
     (``batch_iterations``, ``batch_error``, ``batch_initial_error``, and per
@@ -1440,7 +1441,13 @@ def _levenberg_marquardt(
             except RuntimeError:
                 delta = damped.optimize(ordering, gtsam.EliminateQR)
             trial = values.retract(delta)
-            trial_error = graph.error(trial)
+            try:
+                trial_error = graph.error(trial)
+            except (ValueError, RuntimeError) as exc:
+                # A step into values a factor refuses (an EOF step to a profile
+                # outside the physical speeds): rejected like an uphill step.
+                log_.debug("LM trial step rejected: %s", exc)
+                trial_error = np.inf
             if np.isfinite(trial_error) and trial_error <= error:
                 accepted = True
                 break
