@@ -203,7 +203,7 @@ def test_confirming_a_tentative_contact_among_others():
     from scenarios.config import load_scenario
 
     log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
-    b = GraphBuilder(log, SmootherConfig(seabed=False, contact_init_delay_pings=0))
+    b = GraphBuilder(log, SmootherConfig(seabed=False, contact_init_delay_pings=0, confirm_hits=2))
     values = gtsam.Values()
     for k in range(2):
         graph, new = b.ping(k, values.atVector)

@@ -159,7 +159,11 @@ class SmootherConfig:
     association_sigma_m, tentative_radius_m, confirm_hits, confirm_window_pings
         Gate spread of a contact's position (m) [15]; how close (m) two
         inversions must fall to be one tentative contact [40]; detections that
-        confirm it [2] within this many pings [3].
+        confirm it [3] within this many pings [3]. With 2, pairs of false
+        alarms (0.5 per ping in the seed's scenarios) started spurious
+        contacts whose later false-alarm associations dragged the track: on
+        one seed-5.2-revisit log the bias estimate jumped 0.7 m/s and the
+        final error reached 137 m (1.6 m RMSE and 9.4 m final with 3).
     marginals : bool
         Compute marginal covariances of every variable [True].
     contact_init_delay_pings : int
@@ -223,7 +227,7 @@ class SmootherConfig:
     associate: bool = True
     association_sigma_m: float = 15.0
     tentative_radius_m: float = 40.0
-    confirm_hits: int = 2
+    confirm_hits: int = 3
     confirm_window_pings: int = 3
     contact_init_delay_pings: int = 2
     contact_on_seabed_sigma_m: float | None = 10.0
