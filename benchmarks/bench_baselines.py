@@ -16,7 +16,9 @@
    reckoning.
 
 Run: ``.venv/bin/python benchmarks/bench_baselines.py [--seeds 41 1 2]
-[--particles 50 200 1000] [--revisit] [--no-smoother-history]``.
+[--particles 50 200 1000] [--revisit] [--no-smoother-history] [--smoother-fan]``
+(``--smoother-fan``: also the smoother on the same scenario and seed simulated
+with its bottom fan, which the filters do not fuse).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from graphslam.backend.s44 import tvu_m
 from graphslam.baselines.ekf import AbeEkf
 from graphslam.baselines.fastslam import FastSlam, FastSlamConfig
 from graphslam.baselines.imm import Imm
-from scenarios.config import PRESET_DIR, parse_scenario
+from scenarios.config import PRESET_DIR, load_scenario, parse_scenario
 
 NO_FAN = "[sensors.fls]\nfan_n_bearings = 0\nfan_n_ranges = 0\n"
 
@@ -119,6 +121,11 @@ def order_1a(args) -> None:
         }
         if not args.no_smoother_history:
             runs = {"isam2": smoother_depth_history(log, cid), **runs}
+            if args.smoother_fan:
+                # The product's own input: the same scenario and seed with the bottom
+                # fan the filters do not fuse (its noise draws differ from the log above).
+                with_fan = load_scenario("seed-4.1-nav-correction").simulate(seed=seed)
+                runs["isam2+fan"] = smoother_depth_history(with_fan, cid)
         for method, (z, s) in runs.items():
             err = z - z_true
             print(
@@ -199,6 +206,11 @@ def main() -> None:
         "--no-smoother-history",
         action="store_true",
         help="skip the smoother's 40 prefix runs per seed",
+    )
+    parser.add_argument(
+        "--smoother-fan",
+        action="store_true",
+        help="also the smoother on the log with its bottom fan (row isam2+fan)",
     )
     args = parser.parse_args()
     # The smoother's screening reports every inactive factor of the 40 prefix runs.
