@@ -213,6 +213,27 @@ def representation_covariance(
     return j @ cov @ j.T
 
 
+class LastPoint:
+    """A factor's last evaluation, by the bytes of the point it was made at.
+
+    ``get(point, compute)`` returns the stored result when ``point`` is the
+    last one, else ``compute()`` (stored). LM linearizes where it has just
+    evaluated the error, so every accepted step reuses one evaluation.
+    """
+
+    __slots__ = ("_point", "_result")
+
+    def __init__(self) -> None:
+        self._point = None
+        self._result = None
+
+    def get(self, point: bytes, compute):
+        if point != self._point:
+            self._result = compute()
+            self._point = point
+        return self._result
+
+
 class AcousticEvaluation:
     """:func:`acoustic_error` of one arrival, remembering its last point.
 
@@ -222,24 +243,24 @@ class AcousticEvaluation:
     ``stats`` counts the eigenray evaluations actually made.
     """
 
-    __slots__ = ("arrival", "model", "stats", "_point", "_result")
+    __slots__ = ("arrival", "model", "stats", "_last")
 
     def __init__(self, arrival: FlsArrival, model: SspModel, stats: FactorStats | None = None):
         self.arrival, self.model, self.stats = arrival, model, stats
-        self._point = None
-        self._result = None
+        self._last = LastPoint()
 
     def __call__(self, sonar: np.ndarray, contact: np.ndarray, coefficients=None):
         point = sonar.tobytes() + contact.tobytes()
         if coefficients is not None:
             point += coefficients.tobytes()
-        if point != self._point:
-            self._result = acoustic_error(self.arrival, self.model, sonar, contact, coefficients)
-            self._point = point
-            if self.stats is not None:
-                self.stats.evaluations += 1
-                self.stats.inactive += int(not self._result[4])
-        return self._result
+        return self._last.get(point, lambda: self._compute(sonar, contact, coefficients))
+
+    def _compute(self, sonar, contact, coefficients):
+        result = acoustic_error(self.arrival, self.model, sonar, contact, coefficients)
+        if self.stats is not None:
+            self.stats.evaluations += 1
+            self.stats.inactive += int(not result[4])
+        return result
 
 
 def acoustic_factor(
@@ -312,15 +333,15 @@ def velocimeter_factor(
         )
     noise = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_mps))
     keys = [X(k), A(epoch)]
-    last: list = [None, None]  # the last evaluation, by its point (as the acoustic factor)
+    last = LastPoint()
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
         sonar = values.atVector(keys[0])
         coeff = values.atVector(keys[1])
-        point = sonar[2:].tobytes() + coeff.tobytes()
-        if point != last[0]:
-            last[0], last[1] = point, velocimeter_error(speed_mps, model, sonar, coeff)
-        err, h_x, h_a = last[1]
+        err, h_x, h_a = last.get(
+            sonar[2:].tobytes() + coeff.tobytes(),
+            lambda: velocimeter_error(speed_mps, model, sonar, coeff),
+        )
         if H is not None:
             H[0] = h_x
             H[1] = h_a

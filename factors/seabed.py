@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from factors.acoustic import FactorStats, SspModel
+from factors.acoustic import FactorStats, LastPoint, SspModel
 from factors.keys import A, L, S, X
 from graphslam.acoustics import _fastray
 from graphslam.acoustics.measurement import predict_fls
@@ -297,20 +297,21 @@ def seabed_factor(
     if with_eof:
         keys.append(A(epoch))
     noise = gtsam.noiseModel.Unit.Create(m)
-    # The last evaluation, by its point: LM linearizes where it just evaluated.
-    last: list = [None, None]
+    last = LastPoint()
+
+    def evaluate(sonar, plane, coeff):
+        result = seabed_error(sub, model, sonar, plane, coeff)
+        if stats is not None:
+            stats.evaluations += 1
+            stats.inactive += int(not result[4].all())
+        return result
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
         sonar = values.atVector(keys[0])
         plane = values.atVector(keys[1])
         coeff = values.atVector(keys[2]) if with_eof else None
         point = sonar.tobytes() + plane.tobytes() + (coeff.tobytes() if with_eof else b"")
-        if point != last[0]:
-            last[0], last[1] = point, seabed_error(sub, model, sonar, plane, coeff)
-            if stats is not None:
-                stats.evaluations += 1
-                stats.inactive += int(not last[1][4].all())
-        err, h_s, h_p, h_a, ok = last[1]
+        err, h_s, h_p, h_a, ok = last.get(point, lambda: evaluate(sonar, plane, coeff))
         u, scale = _huber_rows(err * w, huber_k)
         if H is not None:
             f = (scale * w)[:, None]

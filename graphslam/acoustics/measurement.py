@@ -399,7 +399,7 @@ def predict_fls_single(
 
     ``sonar`` and ``contact`` are (east, north, depth) triples (m); the hints
     are floats (NaN: none). Same result as ``predict_fls(..., solver="compiled")``
-    for one contact; this is the acoustic factor's path.
+    for one contact (the acoustic factor calls its kernel, :func:`fls_single`).
     """
     count, up, n_turns, meas, d_sonar, d_contact, d_speed = fls_single(
         ssp, sonar, heading_rad, contact, elevation_hint_rad, two_way_time_hint_s,

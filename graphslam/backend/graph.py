@@ -697,6 +697,8 @@ class GraphBuilder:
         needs the full smoother (iSAM2 or batch), whose cost grows with the
         mission, where the window's is bounded.
         """
+        if not keys:
+            return
         latest = {pairs[-1][1]: cid for cid, pairs in self.contact_vars.items()}
         chr_l, chr_s, chr_x = (gtsam.Symbol(f(0)).chr() for f in (L, S, X))
         oldest = -1
@@ -922,7 +924,7 @@ def relinearization_thresholds(config: SmootherConfig, eof_modes=()):
     EOF-group crossing) fall back to the smallest threshold on everything.
     """
     spec = config.relinearize_threshold
-    if not isinstance(spec, tuple):
+    if isinstance(spec, int | float):
         return float(spec)
     by_kind = dict(spec)
     modes = set(eof_modes)

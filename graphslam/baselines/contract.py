@@ -25,7 +25,7 @@ from types import MappingProxyType
 from typing import Protocol, runtime_checkable
 
 from graphslam.backend.estimate import Estimate
-from graphslam.backend.graph import SmootherConfig, smooth_online
+from graphslam.backend.graph import RELINEARIZE_THRESHOLDS, SmootherConfig, smooth_online
 from graphslam.baselines.common import check_config
 from graphslam.baselines.ekf import AbeEkf, EkfConfig
 from graphslam.baselines.fastslam import FastSlam, FastSlamConfig
@@ -94,7 +94,7 @@ def _check_thresholds(name: str, spec) -> None:
         if not (math.isfinite(spec) and spec > 0):
             raise ValueError(f"{where} must be a finite number > 0")
         return
-    kinds = ("x", "l", "s", "a", "b")
+    kinds = tuple(dict(RELINEARIZE_THRESHOLDS))
     try:
         by_kind = dict(spec)
     except (TypeError, ValueError):
