@@ -1,5 +1,7 @@
 """Every factor: residuals against hand formulas, Jacobians against numerical derivatives."""
 
+from dataclasses import replace
+
 import gtsam
 import numpy as np
 import pytest
@@ -329,3 +331,118 @@ def test_scalar_wrap_is_wrap_angle():
     angles = np.r_[np.random.default_rng(3).uniform(-20, 20, 2000), np.pi, -np.pi, 0.0, 3 * np.pi]
     assert_allclose([_wrap(float(a)) for a in angles], wrap_angle(angles), rtol=0, atol=0)
     assert _wrap(-np.pi) == np.pi  # (-π, π]
+
+
+def _block_case():
+    """Terms of every kind the block must reproduce, with values where they evaluate:
+    EOF and fixed models, robust (one an outlier past the Huber corner), a full noise
+    covariance, a shadow zone (inactive) and a contact below the modelled column (the
+    term's own path)."""
+    from factors.acoustic import acoustic_term
+
+    fixed = SspModel.fixed(SUMMER)
+    shadow_ssp = SoundSpeedProfile(depth_m=[0.0, 30.0, 60.0], speed_mps=[1500.0, 1540.0, 1500.0])
+    shadow = FlsArrival(
+        two_way_time_s=5.0, elevation_rad=0.0, bearing_rad=0.0, sigma_time_s=1e-4,
+        sigma_elevation_rad=1e-3, sigma_bearing_rad=1e-3, heading_rad=0.0,
+    )  # fmt: skip
+    cov = np.array([[1e-8, 1e-7, 0.0], [1e-7, 4e-6, 1e-6], [0.0, 1e-6, 9e-6]])
+    terms = [
+        acoustic_term(0, 0, _arrival(), MODEL, epoch=0),
+        acoustic_term(0, 1, _arrival(contact=CONTACT + [300.0, 200.0, 0.0]), MODEL, huber_k=1.345),
+        acoustic_term(1, 0, _arrival(sonar=SONAR + [40.0, 0, 0]), MODEL, huber_k=1.345),
+        acoustic_term(1, 1, _arrival(), MODEL, extra_cov=cov, huber_k=2.0),
+        acoustic_term(2, 2, _arrival(model=fixed, coeff=None), fixed, epoch=0),
+        acoustic_term(3, 3, shadow, SspModel.fixed(shadow_ssp)),
+        acoustic_term(4, 4, _arrival(model=fixed, coeff=None), fixed),
+        # A bearing logged a turn away: the residual wraps.
+        acoustic_term(
+            0, 2, replace(_arrival(), bearing_rad=_arrival().bearing_rad + 2 * np.pi), MODEL
+        ),
+    ]
+    values = _values(
+        **{
+            str(X(0)): SONAR,
+            str(X(1)): SONAR + [2.0, -3.0, 1.0],
+            str(X(2)): SONAR + [1.0, 1.0, 0.0],
+            str(X(3)): [0.0, 0.0, 30.0],
+            str(X(4)): SONAR,
+            str(L(0)): CONTACT,
+            str(L(1)): CONTACT + [300.0, 200.0, 0.0] + [5.0, -4.0, 2.0],
+            str(L(2)): CONTACT + [-3.0, 2.0, -1.0],
+            str(L(3)): [0.0, 4000.0, 30.5],
+            str(L(4)): CONTACT + [0.0, 0.0, 60.0],  # below SUMMER's last node (250 m)
+            str(A(0)): COEFF,
+        }
+    )
+    return terms, values
+
+
+def test_acoustic_block_is_its_factors_evaluated_together():
+    """Error and linearization of the block equal those of the terms' GTSAM factors,
+    whitening, Huber reweighting, inactive and fallback rows included."""
+    from factors.acoustic import AcousticBlock
+
+    terms, values = _block_case()
+    graph = gtsam.NonlinearFactorGraph()
+    for term in terms:
+        graph.add(term.factor())
+    block = AcousticBlock(terms)
+    assert len(block) == len(terms)
+    # The outlier is past the Huber corner: the kernel matters in the comparison.
+    white = terms[2].sqrt_information @ terms[2].factor().unwhitenedError(values)
+    assert np.linalg.norm(white) > 1.345
+    assert_allclose(block.error(values), graph.error(values), rtol=1e-12)
+    ordering = gtsam.Ordering()
+    for key in values.keys():
+        ordering.push_back(key)
+
+    def dense(linear):
+        # Every variable in both (the inactive term adds no rows).
+        for key in values.keys():
+            dim = values.atVector(key).size
+            linear.push_back(gtsam.JacobianFactor(key, np.eye(dim), np.zeros(dim), unit[dim]))
+        return linear.jacobian(ordering)
+
+    unit = {d: gtsam.noiseModel.Unit.Create(d) for d in (3,)}
+    a_ref, b_ref = dense(graph.linearize(values))
+    a_blk, b_blk = dense(block.linearize(values))
+    assert_allclose(a_blk.T @ a_blk, a_ref.T @ a_ref, rtol=1e-10, atol=1e-12)
+    assert_allclose(a_blk.T @ b_blk, a_ref.T @ b_ref, rtol=1e-10, atol=1e-12)
+    assert_allclose(b_blk @ b_blk, b_ref @ b_ref, rtol=1e-10)
+    # The same point again is the stored evaluation; the store primes each term.
+    assert block.evaluate(values) is block.evaluate(values)
+
+
+def test_acoustic_block_primes_the_terms_with_its_evaluation():
+    from factors.acoustic import AcousticBlock, acoustic_term
+
+    stats = FactorStats()
+    terms = [acoustic_term(0, j, _arrival(), MODEL, stats=stats) for j in range(3)]
+    values = _values(
+        **{str(X(0)): SONAR, str(A(0)): COEFF}
+        | {str(L(j)): CONTACT + [10.0 * j, 0.0, 0.0] for j in range(3)}
+    )
+    block = AcousticBlock(terms)
+    block.store(values)
+    assert stats.evaluations == 3  # one bulk pass; the terms then compute nothing
+    for j, term in enumerate(terms):
+        got = term.evaluation(values.atVector(X(0)), values.atVector(L(j)), COEFF)
+        ref = acoustic_error(term.evaluation.arrival, MODEL, SONAR, values.atVector(L(j)), COEFF)
+        for a, b in zip(got, ref, strict=True):
+            assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    assert stats.evaluations == 3
+
+
+def test_acoustic_block_raises_what_its_factor_raises():
+    from factors.acoustic import AcousticBlock, acoustic_term
+
+    term = acoustic_term(0, 0, _arrival(), MODEL)
+    values = _values(**{str(X(0)): SONAR, str(L(0)): SONAR, str(A(0)): COEFF})  # zero range
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(term.factor())
+    with pytest.raises(ValueError, match="range_m") as ref:
+        graph.error(values)
+    with pytest.raises(ValueError, match="range_m") as got:
+        AcousticBlock([term]).error(values)
+    assert str(got.value) == str(ref.value)

@@ -437,3 +437,51 @@ def test_time_walk_shapes_and_errors_like_numpy():
             trace_to_time(ssp, **args)
         with pytest.raises(ValueError, match=match):
             fast_trace_to_time(ssp, **args)
+
+
+def test_fls_many_is_fls_single_row_by_row():
+    """The threaded batch kernel returns, row by row, exactly what fls_single returns, over
+    profiles of different node counts; rows fls_single would refuse are marked -2."""
+    from graphslam.acoustics.measurement import fls_many, fls_single
+
+    rng = np.random.default_rng(11)
+    profiles = [_random_profile(rng) for _ in range(3)] + [SUMMER]
+    width = max(p.n_nodes for p in profiles)
+    depth = np.zeros((len(profiles), width))
+    speed = np.zeros((len(profiles), width))
+    for i, p in enumerate(profiles):
+        depth[i, : p.n_nodes], speed[i, : p.n_nodes] = p.depth_m, p.speed_mps
+    n = 300
+    which = rng.integers(0, len(profiles), n)
+    sonar = np.column_stack([rng.uniform(-50, 50, (n, 2)), rng.uniform(5, 120, n)])
+    contact = np.column_stack([rng.uniform(-900, 900, (n, 2)), rng.uniform(100, 240, n)])
+    contact[:3, :2] = sonar[:3, :2]  # zero range: refused
+    bottom = np.maximum(sonar[:, 2], contact[:, 2])
+    bottom[3] = contact[3, 2] - 1.0  # a contact below the bottom: refused
+    heading = rng.uniform(-np.pi, np.pi, n)
+    hint_theta, hint_tau = rng.uniform(-0.5, 0.5, n), rng.uniform(0.1, 1.5, n)
+    up, meas, d_sonar, d_contact, d_speed = fls_many(
+        depth, speed, [p.n_nodes for p in profiles], which, sonar, heading, contact, bottom,
+        hint_theta, hint_tau, 1e-3, 1e-2,
+    )  # fmt: skip
+    assert np.all(up[:4] == -2)
+    found = 0
+    for i in range(n):
+        ssp = profiles[which[i]]
+        args = (ssp, sonar[i], heading[i], contact[i], hint_theta[i], hint_tau[i], (1e-3, 1e-2))
+        if up[i] == -2:
+            with pytest.raises(ValueError, match="range_m|depth"):
+                fls_single(*args, bottom[i])
+            continue
+        _, ref_up, _, ref_meas, ref_s, ref_c, ref_v = fls_single(*args, bottom[i])
+        assert up[i] == ref_up
+        if ref_up < 0:
+            assert np.all(np.isnan(meas[i]))
+            continue
+        found += 1
+        assert np.array_equal(meas[i], ref_meas)
+        assert np.array_equal(d_sonar[i], ref_s)
+        assert np.array_equal(d_contact[i], ref_c)
+        assert np.array_equal(d_speed[i, :, : ssp.n_nodes], ref_v)
+        assert not np.any(d_speed[i, :, ssp.n_nodes :])
+    assert found > n // 2

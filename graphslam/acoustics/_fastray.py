@@ -37,7 +37,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from graphslam.acoustics.eigenray import _END_REL, _THETA_MAX, EigenrayTable
 from graphslam.acoustics.raytrace import RayPoint, _elevation_from_sigma, _launch, _Medium
@@ -1294,6 +1294,33 @@ def _fls_kernel(
         d_speed[1, i] = d[6 + n0 + i]
         d_speed[2, i] = 0.0
     return count, (1 if up else 0), int(row[2]), meas, d_sonar, d_contact, d_speed
+
+
+@njit(parallel=True, **_JIT)
+def _fls_many_kernel(
+    z_all, c_all, n_nodes, profile, sonar, heading, contact, bottom, hint_theta, hint_tau,
+    s_tau, s_theta, max_turns, up_out, meas, d_sonar, d_contact, d_speed,
+):  # fmt: skip
+    """:func:`_fls_kernel` for many contacts at once, in parallel (one per thread).
+
+    Contact ``i`` is seen through profile ``profile[i]``: the first
+    ``n_nodes[p]`` entries of row ``p`` of ``z_all`` / ``c_all``. Results go
+    to the output arrays, row ``i`` (``d_speed[i, :, :n_nodes[p]]``).
+    """
+    for i in prange(sonar.shape[0]):
+        p = profile[i]
+        n0 = n_nodes[p]
+        z0 = np.ascontiguousarray(z_all[p, :n0])
+        c0 = np.ascontiguousarray(c_all[p, :n0])
+        _, up, _, m, ds, dc, dv = _fls_kernel(
+            z0, c0, sonar[i], heading[i], contact[i], bottom[i], hint_theta[i], hint_tau[i],
+            s_tau[i], s_theta[i], -1, -1, max_turns,
+        )  # fmt: skip
+        up_out[i] = up
+        meas[i] = m
+        d_sonar[i] = ds
+        d_contact[i] = dc
+        d_speed[i, :, :n0] = dv
 
 
 # ---------------------------------------------------------------------------

@@ -384,6 +384,78 @@ def fls_single(
     )  # fmt: skip
 
 
+def fls_many(
+    depth_m,
+    speed_mps,
+    n_nodes,
+    profile,
+    sonar,
+    heading_rad,
+    contact,
+    bottom_depth_m,
+    elevation_hint_rad,
+    two_way_time_hint_s,
+    sigma_time_s,
+    sigma_elevation_rad,
+):
+    """:func:`fls_single` for N contacts in one compiled call, spread over the CPU's threads.
+
+    Contact ``i`` (``sonar[i]``, ``contact[i]``: (east, north, depth), m) is
+    seen through profile ``profile[i]``, whose nodes are the first
+    ``n_nodes[p]`` entries of row ``p`` of ``depth_m`` and ``speed_mps``
+    (P, max nodes). The other arguments are (N,) arrays of what
+    :func:`fls_single` takes one at a time.
+
+    Returns ``(up (N,), meas (N, 3), d_sonar (N, 3, 3), d_contact (N, 3, 3),
+    d_speed (N, 3, max nodes))``, each row what :func:`fls_single` returns
+    (``d_speed`` zero past the row's own nodes). ``up`` is -1 without an
+    eigenray and -2 where :func:`fls_single` would raise (a point outside
+    its profile, a contact below ``bottom_depth_m``, zero horizontal range):
+    call :func:`fls_single` on those rows for the error.
+    """
+    z_all = np.ascontiguousarray(depth_m, dtype=float)
+    c_all = np.ascontiguousarray(speed_mps, dtype=float)
+    n_nodes = np.ascontiguousarray(n_nodes, dtype=np.int64)
+    profile = np.ascontiguousarray(profile, dtype=np.int64)
+    sonar = np.ascontiguousarray(sonar, dtype=float).reshape(-1, 3)
+    contact = np.ascontiguousarray(contact, dtype=float).reshape(-1, 3)
+    n = sonar.shape[0]
+    columns = [
+        np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
+        for x in (heading_rad, bottom_depth_m, elevation_hint_rad, two_way_time_hint_s,
+                  sigma_time_s, sigma_elevation_rad)
+    ]  # fmt: skip
+    heading, bottom, hint_theta, hint_tau, s_tau, s_theta = columns
+    top = z_all[profile, 0]
+    end = z_all[profile, n_nodes[profile] - 1]
+    r = np.hypot(contact[:, 0] - sonar[:, 0], contact[:, 1] - sonar[:, 1])
+    sz, cz = sonar[:, 2], contact[:, 2]
+    with np.errstate(invalid="ignore"):
+        ok = (top <= sz) & (sz <= bottom) & (bottom <= end) & (top <= cz) & (cz <= bottom)
+        ok &= r > 0.0
+    up = np.full(n, -2, dtype=np.int64)
+    meas = np.full((n, 3), np.nan)
+    d_sonar = np.full((n, 3, 3), np.nan)
+    d_contact = np.full((n, 3, 3), np.nan)
+    d_speed = np.zeros((n, 3, z_all.shape[1]))
+    rows = np.flatnonzero(ok)
+    if rows.size:
+        out = (
+            np.empty(rows.size, dtype=np.int64),
+            np.empty((rows.size, 3)),
+            np.empty((rows.size, 3, 3)),
+            np.empty((rows.size, 3, 3)),
+            np.zeros((rows.size, 3, z_all.shape[1])),
+        )
+        _fastray._fls_many_kernel(
+            z_all, c_all, n_nodes, profile[rows], sonar[rows], heading[rows], contact[rows],
+            bottom[rows], hint_theta[rows], hint_tau[rows], s_tau[rows], s_theta[rows], 4, *out,
+        )  # fmt: skip
+        for full, part in zip((up, meas, d_sonar, d_contact, d_speed), out, strict=True):
+            full[rows] = part
+    return up, meas, d_sonar, d_contact, d_speed
+
+
 def predict_fls_single(
     ssp: SoundSpeedProfile,
     *,

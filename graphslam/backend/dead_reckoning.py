@@ -34,6 +34,47 @@ class Track:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class VelocityIntegral:
+    """∫ v dt of a sampled velocity: linear between samples, constant outside them.
+
+    Built once from the samples (the trapezoid rule's cumulative sum);
+    :meth:`between` is then O(log n) for any interval, the same as the
+    trapezoid over the samples inside it with its ends interpolated.
+
+    Examples
+    --------
+    >>> w = VelocityIntegral.of([0.0, 1.0, 2.0], [0.0, 2.0, 2.0])
+    >>> w.between(0.5, 1.5), w.between(-1.0, 0.0), w.between(2.0, 3.0)
+    (1.75, 0.0, 2.0)
+    """
+
+    time_s: np.ndarray
+    velocity: np.ndarray
+    cumulative: np.ndarray  # ∫ from time_s[0] to each sample
+
+    @classmethod
+    def of(cls, time_s, velocity) -> VelocityIntegral:
+        t = np.asarray(time_s, dtype=float)
+        v = np.asarray(velocity, dtype=float)
+        steps = 0.5 * (v[1:] + v[:-1]) * np.diff(t)
+        return cls(time_s=t, velocity=v, cumulative=np.concatenate([[0.0], np.cumsum(steps)]))
+
+    def _from_start(self, x: float) -> float:
+        t, v = self.time_s, self.velocity
+        if x <= t[0]:
+            return (x - t[0]) * v[0]
+        if x >= t[-1]:
+            return self.cumulative[-1] + (x - t[-1]) * v[-1]
+        j = int(np.searchsorted(t, x, side="right")) - 1
+        vx = v[j] + (v[j + 1] - v[j]) * (x - t[j]) / (t[j + 1] - t[j])
+        return self.cumulative[j] + 0.5 * (v[j] + vx) * (x - t[j])
+
+    def between(self, t0: float, t1: float) -> float:
+        """∫ v dt over [t0, t1]."""
+        return float(self._from_start(float(t1)) - self._from_start(float(t0)))
+
+
 def dead_reckoning(log: MissionLog, *, reset_at_fixes: bool = False) -> Track:
     """Integrate the INS velocity (trapezoid rule) from the first NAV fix.
 
@@ -56,10 +97,9 @@ def dead_reckoning(log: MissionLog, *, reset_at_fixes: bool = False) -> Track:
     if len(log.navfix) == 0:
         raise ValueError("dead reckoning: the log has no NAV fix to start from")
     t = ins.time_s
-    dt = np.diff(t)
 
     def integrate(v):
-        return np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
+        return VelocityIntegral.of(t, v).cumulative
 
     de, dn = integrate(ins.velocity_east_mps), integrate(ins.velocity_north_mps)
     fix_t, fix_e, fix_n = log.navfix.time_s, log.navfix.east_m, log.navfix.north_m

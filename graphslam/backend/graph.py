@@ -34,12 +34,14 @@ import numpy as np
 
 from factors import linear
 from factors.acoustic import (
+    AcousticBlock,
     AcousticEvaluation,
+    AcousticTerm,
     FactorStats,
     FlsArrival,
     SspModel,
     acoustic_error,
-    acoustic_factor,
+    acoustic_term,
     representation_covariance,
     velocimeter_factor,
 )
@@ -55,7 +57,7 @@ from factors.seabed import (
 from graphslam.acoustics import EOFBasis, build_eof_basis
 from graphslam.acoustics.measurement import predict_fls, wrap_angle
 from graphslam.acoustics.raytrace import invert
-from graphslam.backend.dead_reckoning import dead_reckoning
+from graphslam.backend.dead_reckoning import VelocityIntegral, dead_reckoning
 from graphslam.backend.estimate import Estimate
 from graphslam.backend.journal import (
     Journal,
@@ -289,14 +291,6 @@ def _eof_transfer(old: EOFBasis, new: EOFBasis) -> tuple[np.ndarray, np.ndarray]
     return transfer, offset
 
 
-def _integrate_velocity(t, v, t0, t1) -> float:
-    """∫ v dt over [t0, t1] with v linear between samples."""
-    inside = (t > t0) & (t < t1)
-    tt = np.concatenate([[t0], t[inside], [t1]])
-    vv = np.interp(tt, t, v)
-    return float(np.sum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)))
-
-
 @dataclass
 class GraphBuilder:
     """Turns a mission log into factors and initial values, one ping at a time."""
@@ -323,6 +317,11 @@ class GraphBuilder:
         dt_ins = np.diff(log.ins.time_s)
         self.ins_interval = float(np.median(dt_ins)) if dt_ins.size else 1.0
         self.heading = np.unwrap(log.ins.heading_rad)
+        ins = log.ins
+        self._velocity = [
+            VelocityIntegral.of(ins.time_s, v)
+            for v in (ins.velocity_east_mps, ins.velocity_north_mps, ins.velocity_down_mps)
+        ]
         self.contacts_seen: dict[int, int] = {}
         # contact id -> [(first ping, j of its variable L(j))]: one variable per contact,
         # except under a fixed lag, where a contact seen again after its variable left
@@ -333,6 +332,8 @@ class GraphBuilder:
         self.n_restarted = 0
         # Detection row -> the evaluation its acoustic factor calls (fault report).
         self.evaluations: dict[int, AcousticEvaluation] = {}
+        # The acoustic factors of the last ping() call: (index in its graph, term).
+        self.ping_terms: list[tuple[int, AcousticTerm]] = []
         self.skipped_unlabelled = 0
         self.associated = 0
         self.n_new_contacts = 0
@@ -412,11 +413,13 @@ class GraphBuilder:
 
         ``estimate_of(key)`` returns the current estimate of an existing
         variable (for initial guesses); it is only called for keys of
-        earlier pings.
+        earlier pings. Afterwards :attr:`ping_terms` lists the acoustic
+        factors of the returned graph as (index in it, term).
         """
         log, cfg = self.log, self.config
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
+        self.ping_terms = []
         t = float(log.pings.time_s[k])
         epoch = self.epoch_of(k)
         model = self.model_of(epoch)
@@ -431,13 +434,7 @@ class GraphBuilder:
         else:
             t_prev = float(log.pings.time_s[k - 1])
             dt = t - t_prev
-            disp = np.array(
-                [
-                    _integrate_velocity(log.ins.time_s, log.ins.velocity_east_mps, t_prev, t),
-                    _integrate_velocity(log.ins.time_s, log.ins.velocity_north_mps, t_prev, t),
-                    _integrate_velocity(log.ins.time_s, log.ins.velocity_down_mps, t_prev, t),
-                ]
-            )
+            disp = np.array([w.between(t_prev, t) for w in self._velocity])
             # A gap in the INS data: the velocity is interpolated across it, so its
             # error no longer averages out over samples (docs/faults.md).
             ins_t = log.ins.time_s
@@ -639,18 +636,18 @@ class GraphBuilder:
         evaluation = AcousticEvaluation(arrival, self.model_of(epoch), self.stats)
         if arrival.row >= 0:
             self.evaluations[arrival.row] = evaluation
-        graph.add(
-            acoustic_factor(
-                k,
-                self.variable_of(cid),
-                arrival,
-                self.model_of(epoch),
-                epoch=epoch,
-                huber_k=cfg.huber_k,
-                extra_cov=extra,
-                evaluation=evaluation,
-            )
+        term = acoustic_term(
+            k,
+            self.variable_of(cid),
+            arrival,
+            self.model_of(epoch),
+            epoch=epoch,
+            huber_k=cfg.huber_k,
+            extra_cov=extra,
+            evaluation=evaluation,
         )
+        self.ping_terms.append((graph.size(), term))
+        graph.add(term.factor())
         return True
 
     def _retry_pending(self, graph, values, k, estimate_of, epoch):
@@ -1359,27 +1356,33 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     Python factor at every iteration (DESIGN.md), and iSAM2's dogleg
     re-evaluates the whole graph at every pass; here the same algorithm
     runs with the Values held by Python (no copies): per iteration one
-    ``graph.linearize``, a damped sparse solve (COLAMD ordering computed
-    once) and one ``graph.error`` per trial step (:func:`_levenberg_marquardt`).
-    At most ``config.batch_iterations`` linearizations. Initial values
-    come from a dead-reckoning sweep of the same builder; marginals, when
-    asked for, from one QR iSAM2 batch update at the solution.
-    ``info["batch_iterations"]``, ``info["batch_error"]`` and, per accepted
-    step, ``info["batch_errors"]`` and ``info["batch_steps"]`` (the largest
-    update component) say how it went.
+    linearization, a damped sparse solve (COLAMD ordering computed once)
+    and one error evaluation per trial step (:func:`_levenberg_marquardt`).
+    The acoustic factors, nearly all of the graph, are evaluated together
+    by an :class:`~factors.acoustic.AcousticBlock` (one multi-threaded
+    compiled call per point instead of a Python callback per factor); the
+    other factors are GTSAM's. At most ``config.batch_iterations``
+    linearizations. Initial values come from a dead-reckoning sweep of the
+    same builder; marginals, when asked for, from one QR iSAM2 batch update
+    at the solution. ``info["batch_iterations"]``, ``info["batch_error"]``
+    and, per accepted step, ``info["batch_errors"]`` and
+    ``info["batch_steps"]`` (the largest update component) say how it went.
     """
     config = config or SmootherConfig()
     log = log.without_truth()
     builder = GraphBuilder(log, config)
     log = builder.log  # screened: faulty rows dropped (docs/faults.md)
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
     t_start = time.perf_counter()
-    for k in range(len(log.pings)):
-        g, v = builder.ping(k, values.atVector)
-        graph.push_back(g)
-        values.insert(v)
-    result, summary = _levenberg_marquardt(graph, values, max_iterations=config.batch_iterations)
+    graph, values, terms = build_batch(builder)
+    rest, block = split_acoustic(graph, terms)
+    result, summary = _levenberg_marquardt(
+        rest,
+        values,
+        block=block,
+        ordering=graph.orderingCOLAMD(),
+        max_iterations=config.batch_iterations,
+    )
+    block.store(result)  # the fault report reads the final evaluations
     isam = None
     if config.marginals:
         isam = gtsam.ISAM2(_isam_params(config, builder.eof_modes()))
@@ -1396,11 +1399,40 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     return est
 
 
+def build_batch(builder: GraphBuilder):
+    """Every ping of the builder's log: ``(graph, initial values, acoustic terms)``.
+
+    The terms are ``(index in graph, AcousticTerm)`` of its acoustic factors.
+    """
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    terms: list[tuple[int, AcousticTerm]] = []
+    for k in range(len(builder.log.pings)):
+        g, v = builder.ping(k, values.atVector)
+        offset = graph.size()
+        terms.extend((offset + i, term) for i, term in builder.ping_terms)
+        graph.push_back(g)
+        values.insert(v)
+    return graph, values, terms
+
+
+def split_acoustic(graph: gtsam.NonlinearFactorGraph, terms):
+    """``graph`` without its acoustic factors, and those as one :class:`AcousticBlock`."""
+    acoustic = {i for i, _ in terms}
+    rest = gtsam.NonlinearFactorGraph()
+    for i in range(graph.size()):
+        if i not in acoustic:
+            rest.push_back(graph.at(i))
+    return rest, AcousticBlock(term for _, term in terms)
+
+
 def _levenberg_marquardt(
     graph: gtsam.NonlinearFactorGraph,
     values: gtsam.Values,
     *,
     max_iterations: int,
+    block: AcousticBlock | None = None,
+    ordering: gtsam.Ordering | None = None,
     relative_tolerance: float = 1e-5,
     absolute_tolerance: float = 1e-5,
     initial_lambda: float = 1e-5,
@@ -1409,27 +1441,42 @@ def _levenberg_marquardt(
 ) -> tuple[gtsam.Values, dict]:
     """Levenberg-Marquardt as in GTSAM (λI damping, its default tolerances) without Values copies.
 
-    Each iteration linearizes at the current values (one Jacobian call per
-    factor), adds √λ I on every variable, solves by multifrontal
-    elimination in a fixed COLAMD ordering (QR where Cholesky finds the
-    system indeterminate) and accepts the step if the nonlinear error
-    drops (λ /= 10), else retries with λ *= 10 (also when a factor raises
-    ``ValueError`` or ``RuntimeError`` at the trial values). Stops when the relative or
-    absolute decrease is below tolerance, λ exceeds ``max_lambda``, or after
-    ``max_iterations`` linearizations. Returns the values and a summary
+    The problem is ``graph`` plus, when given, the acoustic factors of
+    ``block`` (then ``ordering``, the COLAMD ordering of the whole graph,
+    is needed: ``graph`` alone lacks their structure). Each iteration
+    linearizes at the current values (one Jacobian per factor), adds √λ I
+    on every variable, solves by multifrontal elimination in a fixed
+    COLAMD ordering (QR where Cholesky finds the system indeterminate) and
+    accepts the step if the nonlinear error drops (λ /= 10), else retries
+    with λ *= 10 (also when a factor raises ``ValueError`` or
+    ``RuntimeError`` at the trial values). Stops when the relative or
+    absolute decrease is below tolerance, λ exceeds ``max_lambda``, or
+    after ``max_iterations`` linearizations. Returns the values and a summary
     (``batch_iterations``, ``batch_error``, ``batch_initial_error``, and per
     accepted step ``batch_errors`` and ``batch_steps``).
     """
-    ordering = graph.orderingCOLAMD()
+    if block is not None and ordering is None:
+        raise ValueError("_levenberg_marquardt: an acoustic block needs the whole graph's ordering")
+    ordering = graph.orderingCOLAMD() if ordering is None else ordering
+
+    def total_error(v: gtsam.Values) -> float:
+        return graph.error(v) + (block.error(v) if block is not None else 0.0)
+
+    def linearized(v: gtsam.Values) -> gtsam.GaussianFactorGraph:
+        linear = graph.linearize(v)
+        if block is not None:
+            linear.push_back(block.linearize(v))
+        return linear
+
     dims = [(key, values.atVector(key).size) for key in values.keys()]
-    error = graph.error(values)
+    error = total_error(values)
     initial_error = error
     lam = initial_lambda
     iterations = 0
     steps: list[float] = []
     errors: list[float] = []
     while iterations < max_iterations and error > absolute_tolerance:
-        linear = graph.linearize(values)
+        linear = linearized(values)
         iterations += 1
         accepted = False
         while lam <= max_lambda:
@@ -1448,7 +1495,7 @@ def _levenberg_marquardt(
                 delta = damped.optimize(ordering, gtsam.EliminateQR)
             trial = values.retract(delta)
             try:
-                trial_error = graph.error(trial)
+                trial_error = total_error(trial)
             except (ValueError, RuntimeError) as exc:
                 # A step into values a factor refuses (an EOF step to a profile
                 # outside the physical speeds): rejected like an uphill step.
