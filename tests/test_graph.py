@@ -230,3 +230,28 @@ def test_confirming_a_tentative_contact_among_others():
     assert len(b.tentative) == 1
     assert_allclose(b.tentative[0]["point"], far)
     assert NEW_CONTACT_ID in b.contacts_seen
+
+
+def test_batch_with_the_acoustic_block_is_lm_on_the_whole_graph(log):
+    """The acoustic factors evaluated as one block give the very LM run of the graph
+    holding them as GTSAM factors: the same errors at every accepted step."""
+    from graphslam.backend.graph import (
+        GraphBuilder,
+        _levenberg_marquardt,
+        build_batch,
+        split_acoustic,
+    )
+
+    builder = GraphBuilder(log.without_truth(), CONFIG)
+    graph, values, terms = build_batch(builder)
+    assert terms and all(graph.at(i).keys() == list(t.keys) for i, t in terms)
+    rest, block = split_acoustic(graph, terms)
+    assert rest.size() + len(block) == graph.size()
+    whole, ref = _levenberg_marquardt(graph, values, max_iterations=10)
+    split, got = _levenberg_marquardt(
+        rest, values, block=block, ordering=graph.orderingCOLAMD(), max_iterations=10
+    )
+    assert got["batch_iterations"] == ref["batch_iterations"]
+    assert_allclose(got["batch_errors"], ref["batch_errors"], rtol=1e-9)
+    for key in values.keys():
+        assert_allclose(split.atVector(key), whole.atVector(key), rtol=0, atol=1e-7)
