@@ -402,3 +402,15 @@ def test_run_methods_writes_the_report_to_metrics_json(log, tmp_path):
         "detections": int(np.sum(log.detections.ping_index == 6)),
         "fan": int(np.sum(log.fan.ping_index == 6)),
     }
+
+
+def test_row_nanmedian_is_numpys():
+    from graphslam.backend.screening import _row_nanmedian
+
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 3, 4, 7, 45):
+        a = rng.normal(size=(500, m))
+        a[rng.random(a.shape) < 0.4] = np.nan
+        a[:, 0] = rng.normal(size=500)  # a finite value in every row
+        a = a[:, rng.permutation(m)]
+        assert np.array_equal(_row_nanmedian(a), np.nanmedian(a, axis=1))

@@ -524,6 +524,19 @@ class _Screen:
         return MissionLog(meta=log.meta, sensors=log.sensors, truth=truth, **tables)
 
 
+def _row_nanmedian(a: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(a, axis=1)`` of a 2-D array with a finite value in every row.
+
+    The same numbers, by one sort (NaN last) instead of numpy's masked-array
+    path for short rows, which is slow over thousands of rows.
+    """
+    ordered = np.sort(a, axis=1)
+    n = np.count_nonzero(~np.isnan(a), axis=1)
+    lo = np.take_along_axis(ordered, ((n - 1) // 2)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(ordered, (n // 2)[:, None], axis=1)[:, 0]
+    return (lo + hi) / 2.0
+
+
 def _theil_sen_residuals(t, x, valid, t0, x0) -> tuple[np.ndarray, np.ndarray]:
     """Residual of each (t0, x0) from the Theil-Sen line through its row of (t, x).
 
@@ -538,14 +551,14 @@ def _theil_sen_residuals(t, x, valid, t0, x0) -> tuple[np.ndarray, np.ndarray]:
         slopes = np.where(ok, (x[:, j] - x[:, i]) / np.where(ok, dt, 1.0), np.nan)
     usable = ok.any(axis=1)
     slope = np.zeros(t.shape[0])
-    slope[usable] = np.nanmedian(slopes[usable], axis=1)
+    slope[usable] = _row_nanmedian(slopes[usable])
     level = np.where(valid, x - slope[:, None] * t, np.nan)
     any_valid = valid.any(axis=1)
     intercept = np.full(t.shape[0], np.nan)
-    intercept[any_valid] = np.nanmedian(level[any_valid], axis=1)
+    intercept[any_valid] = _row_nanmedian(level[any_valid])
     resid = level - intercept[:, None]
     mad = np.full(t.shape[0], np.nan)
-    mad[any_valid] = np.nanmedian(np.abs(resid[any_valid]), axis=1)
+    mad[any_valid] = _row_nanmedian(np.abs(resid[any_valid]))
     return x0 - (intercept + slope * t0), mad
 
 
