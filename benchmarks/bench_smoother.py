@@ -38,6 +38,7 @@ import gtsam
 import numpy as np
 
 import factors.acoustic
+from factors.acoustic import AcousticBlock
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.acoustics._fastray import warm_up
 from graphslam.acoustics.measurement import predict_fls
@@ -45,8 +46,11 @@ from graphslam.backend.graph import (
     GraphBuilder,
     SmootherConfig,
     _levenberg_marquardt,
+    batch_ordering,
+    build_batch,
     smooth_batch,
     smooth_online,
+    with_acoustic,
 )
 from scenarios import sensors, trajectory
 from scenarios.simulate import simulate_mission
@@ -205,17 +209,18 @@ def bench_batch(config, sizes, lm_max):
         if n > lm_max:
             print(f"  gtsam LM skipped at {n} pings (--lm-max-pings {lm_max})")
             continue
-        builder = GraphBuilder(log.without_truth(), config)
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        builder = GraphBuilder(log.without_truth(), config, acoustic_factors=False)
         t0 = time.perf_counter()
-        for k in range(len(log.pings)):
-            g, v = builder.ping(k, values.atVector)
-            graph.push_back(g)
-            values.insert(v)
+        rest, values, terms = build_batch(builder)
         t_build = time.perf_counter() - t0
+        graph = with_acoustic(rest, terms)
         t0 = time.perf_counter()
         ours, summary = _levenberg_marquardt(
-            graph, values, max_iterations=config.batch_iterations
+            rest,
+            values,
+            block=AcousticBlock(terms),
+            ordering=batch_ordering(rest, terms),
+            max_iterations=config.batch_iterations,
         )
         t_ours = time.perf_counter() - t0
         params = gtsam.LevenbergMarquardtParams()

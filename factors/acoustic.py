@@ -390,10 +390,22 @@ class AcousticBlock:
     own :class:`AcousticEvaluation`, which also raises what the factor
     would raise. The last point's evaluation is kept: LM linearizes where
     it has just evaluated the error.
+
+    With ``track_branches`` (default) each term continues the eigenray of
+    its previous evaluation: Newton from that launch angle on the same
+    branch (``fls_many(track=...)``), the full search of every branch only
+    where the ray is lost. A solver's iterates move little, so this is the
+    full search's eigenray at a fraction of its cost (the bench geometry:
+    about 4x fewer microseconds per term); the first evaluation, and any
+    after a lost ray, is the full search. It differs from the factor's own
+    evaluation only where another branch has become nearer the
+    measurement than the one followed.
     """
 
-    def __init__(self, terms) -> None:
+    def __init__(self, terms, *, track_branches: bool = True) -> None:
         self.terms = list(terms)
+        self.track_branches = track_branches
+        self._track = None
         n = len(self.terms)
         self._key_ids: dict[int, int] = {}
         self._keys: list[int] = []
@@ -457,11 +469,13 @@ class AcousticBlock:
         for p, (_, z, c, _) in enumerate(nodes):
             depth[p, : z.size], speed[p, : c.size] = z, c
             depth[p, z.size :] = z[-1]
-        up, meas, h_sonar, h_contact, d_speed = fls_many(
+        up, turns, meas, h_sonar, h_contact, d_speed = fls_many(
             depth, speed, n_nodes, self._profile, sonar, self._heading, contact,
             np.maximum(sonar[:, 2], contact[:, 2]), self._measured[:, 1], self._measured[:, 0],
-            self._sigma_tau, self._sigma_theta,
+            self._sigma_tau, self._sigma_theta, track=self._track,
         )  # fmt: skip
+        if self.track_branches:
+            self._track = (up, turns, np.abs(meas[:, 1]))
         err = meas - self._measured
         err[:, 2] = np.pi - np.mod(np.pi - err[:, 2], 2.0 * np.pi)
         h_coeff = np.zeros((n, 3, kmax))

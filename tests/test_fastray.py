@@ -460,7 +460,7 @@ def test_fls_many_is_fls_single_row_by_row():
     bottom[3] = contact[3, 2] - 1.0  # a contact below the bottom: refused
     heading = rng.uniform(-np.pi, np.pi, n)
     hint_theta, hint_tau = rng.uniform(-0.5, 0.5, n), rng.uniform(0.1, 1.5, n)
-    up, meas, d_sonar, d_contact, d_speed = fls_many(
+    up, turns, meas, d_sonar, d_contact, d_speed = fls_many(
         depth, speed, [p.n_nodes for p in profiles], which, sonar, heading, contact, bottom,
         hint_theta, hint_tau, 1e-3, 1e-2,
     )  # fmt: skip
@@ -473,8 +473,9 @@ def test_fls_many_is_fls_single_row_by_row():
             with pytest.raises(ValueError, match="range_m|depth"):
                 fls_single(*args, bottom[i])
             continue
-        _, ref_up, _, ref_meas, ref_s, ref_c, ref_v = fls_single(*args, bottom[i])
+        _, ref_up, ref_turns, ref_meas, ref_s, ref_c, ref_v = fls_single(*args, bottom[i])
         assert up[i] == ref_up
+        assert turns[i] == ref_turns
         if ref_up < 0:
             assert np.all(np.isnan(meas[i]))
             continue

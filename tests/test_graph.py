@@ -235,21 +235,27 @@ def test_confirming_a_tentative_contact_among_others():
 def test_batch_with_the_acoustic_block_is_lm_on_the_whole_graph(log):
     """The acoustic factors evaluated as one block give the very LM run of the graph
     holding them as GTSAM factors: the same errors at every accepted step."""
+    from factors.acoustic import AcousticBlock
     from graphslam.backend.graph import (
         GraphBuilder,
         _levenberg_marquardt,
+        batch_ordering,
         build_batch,
-        split_acoustic,
+        with_acoustic,
     )
 
-    builder = GraphBuilder(log.without_truth(), CONFIG)
-    graph, values, terms = build_batch(builder)
-    assert terms and all(graph.at(i).keys() == list(t.keys) for i, t in terms)
-    rest, block = split_acoustic(graph, terms)
-    assert rest.size() + len(block) == graph.size()
-    whole, ref = _levenberg_marquardt(graph, values, max_iterations=10)
+    whole_graph, values, terms = build_batch(GraphBuilder(log.without_truth(), CONFIG))
+    rest, values_rest, terms_rest = build_batch(
+        GraphBuilder(log.without_truth(), CONFIG, acoustic_factors=False)
+    )
+    assert len(terms) == len(terms_rest) > 0
+    assert rest.size() + len(terms) == whole_graph.size()
+    assert with_acoustic(rest, terms_rest).size() == whole_graph.size()
+    ordering = batch_ordering(rest, terms_rest)
+    assert ordering.size() == values.size()
+    whole, ref = _levenberg_marquardt(whole_graph, values, max_iterations=10)
     split, got = _levenberg_marquardt(
-        rest, values, block=block, ordering=graph.orderingCOLAMD(), max_iterations=10
+        rest, values_rest, block=AcousticBlock(terms_rest), ordering=ordering, max_iterations=10
     )
     assert got["batch_iterations"] == ref["batch_iterations"]
     assert_allclose(got["batch_errors"], ref["batch_errors"], rtol=1e-9)

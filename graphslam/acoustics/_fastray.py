@@ -37,7 +37,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from graphslam.acoustics.eigenray import _END_REL, _THETA_MAX, EigenrayTable
 from graphslam.acoustics.raytrace import RayPoint, _elevation_from_sigma, _launch, _Medium
@@ -1240,6 +1240,15 @@ def warm_up() -> float:
                      elevation_hint_rad=0.0, two_way_time_hint_s=0.7)
     eigenrays_table(ssp, source_depth_m=20.0, target_depth_m=[90.0], range_m=[500.0],
                     derivatives=True)
+    one, zero, nan = np.ones(1), np.zeros(1), np.full(1, np.nan)
+    ints = np.zeros(1, np.int64)
+    _fls_many_kernel(
+        np.asarray(ssp.depth_m, float)[None], np.asarray(ssp.speed_mps, float)[None],
+        np.array([ssp.n_nodes]), ints, np.array([[0.0, 0.0, 20.0]]), zero,
+        np.array([[300.0, 0.0, 90.0]]), np.array([90.0]), zero, nan, 1e-3 * one, 1e-2 * one, 4,
+        nan, ints - 1, ints, ints.copy(), ints.copy(), np.empty((1, 3)), np.empty((1, 3, 3)),
+        np.empty((1, 3, 3)), np.zeros((1, 3, ssp.n_nodes)), 0, 1,
+    )  # fmt: skip
     return time.perf_counter() - t0
 
 
@@ -1253,7 +1262,6 @@ def _fls_kernel(
     Returns (count, branch up, branch turns, meas (τ two-way, θ, φ), d_sonar (3, 3),
     d_contact (3, 3), d_speed (3, n0)); NaN everywhere without an eigenray.
     """
-    n0 = z0.size
     de = contact[0] - sonar[0]
     dn = contact[1] - sonar[1]
     r = math.hypot(de, dn)
@@ -1261,6 +1269,15 @@ def _fls_kernel(
         z0, c0, sonar[2], contact[2], r, bottom, hint_theta, hint_tau, s_tau, s_theta,
         want_up, want_n, max_turns,
     )  # fmt: skip
+    return _fls_outputs(count, row, d, sonar, heading, contact, z0.size)
+
+
+@njit(**_JIT)
+def _fls_outputs(count, row, d, sonar, heading, contact, n0):
+    """:func:`_fls_kernel`'s outputs from an eigenray row and its derivative vector."""
+    de = contact[0] - sonar[0]
+    dn = contact[1] - sonar[1]
+    r = math.hypot(de, dn)
     meas = np.full(3, np.nan)
     d_sonar = np.full((3, 3), np.nan)
     d_contact = np.full((3, 3), np.nan)
@@ -1296,27 +1313,142 @@ def _fls_kernel(
     return count, (1 if up else 0), int(row[2]), meas, d_sonar, d_contact, d_speed
 
 
-@njit(parallel=True, **_JIT)
+@njit(**_JIT)
+def _track(z, c, h, src, tg, theta0, up, nt):
+    """The root of branch (up, nt) reached from θ0 by safeguarded Newton; NaN if none.
+
+    Stays inside θ0's interval between the breakpoints (and on θ0's side of
+    the target's own turning-point angle), as the full search brackets
+    there; at most 8 Newton steps to a sign change, then :func:`_refine`.
+    """
+    n = z.size
+    s = np.empty(n)
+    pr = np.empty(n)
+    pt = np.empty(n)
+    pp = np.empty(n)
+    wk = np.empty((3, n))
+    r = tg[1]
+    c_s = c[src]
+    breaks = _breakpoints(c, src)
+    iv = _search_right(breaks, theta0) - 1
+    if iv < 0 or iv >= breaks.size - 1:
+        return np.nan
+    sa, sb = breaks[iv], breaks[iv + 1]
+    theta_b = np.arccos(_clip(c_s * tg[9], -1.0, 1.0)) * (1.0 + 1e-12)
+    if (tg[9] < 1.0 / c_s) and (theta_b < _THETA_MAX):
+        if theta_b <= theta0:
+            sa = max(sa, theta_b)
+        else:
+            sb = min(sb, theta_b)
+    if not (theta0 > sa and theta0 < sb):
+        return np.nan
+    x = theta0
+    rng, _, drdp, _, _, _, _ = _eval(z, c, h, src, tg, x, up, nt, False, s, pr, pt, pp, wk)
+    f = rng - r
+    d = drdp * (-math.sin(x) / c_s)
+    if not (np.isfinite(f) and np.isfinite(d)):
+        return np.nan
+    tol = 1e-13 * max(1.0, r)
+    for _ in range(8):
+        if abs(f) <= tol:
+            return x
+        if d == 0.0:
+            return np.nan
+        x_new = x - f / d
+        if not (x_new > sa and x_new < sb):
+            x_new = 0.5 * (x + (sa if x_new <= sa else sb))
+        rng, _, drdp, _, _, _, _ = _eval(
+            z, c, h, src, tg, x_new, up, nt, False, s, pr, pt, pp, wk
+        )  # fmt: skip
+        f_new = rng - r
+        d_new = drdp * (-math.sin(x_new) / c_s)
+        if not (np.isfinite(f_new) and np.isfinite(d_new)):
+            return np.nan
+        if _sign(f_new) != _sign(f) or f_new == 0.0:
+            if x < x_new:
+                lo, hi, f_lo, f_hi, d_lo, d_hi = x, x_new, f, f_new, d, d_new
+            else:
+                lo, hi, f_lo, f_hi, d_lo, d_hi = x_new, x, f_new, f, d_new, d
+            return _refine(
+                z, c, h, src, tg, lo, hi, f_lo, f_hi, d_lo, d_hi, sa, sb, up, nt, s, pr, pt,
+                pp, wk,
+            )  # fmt: skip
+        x, f, d = x_new, f_new, d_new
+    return np.nan
+
+
+@njit(**_JIT)
+def _fls_tracked(
+    z0, c0, sonar, heading, contact, bottom, hint_theta, hint_tau, s_tau, s_theta, max_turns,
+    theta0, up0, nt0,
+):  # fmt: skip
+    """:func:`_fls_kernel` continuing branch (up0, nt0) from launch angle |θ0|.
+
+    Newton from the last evaluation's launch angle on its branch
+    (:func:`_track`); where that finds no ray hitting the contact (or θ0 is
+    NaN) the full search of every branch, nearest the hint. ``count`` is -1
+    for a tracked ray (the other eigenrays were not searched).
+    """
+    if np.isfinite(theta0) and up0 >= 0:
+        de = contact[0] - sonar[0]
+        dn = contact[1] - sonar[1]
+        r = math.hypot(de, dn)
+        z, c, h, src, wi, ww = _medium(z0, c0, sonar[2], bottom)
+        tg = _target(z, c, h, src, contact[2], r)
+        up = up0 == 1
+        root = _track(z, c, h, src, tg, theta0, up, nt0)
+        if np.isfinite(root):
+            n = z.size
+            s = np.empty(n)
+            pr = np.empty(n)
+            pt = np.empty(n)
+            pp = np.empty(n)
+            wk = np.empty((3, n))
+            rng, tim, drdp, _, _, _, _ = _eval(
+                z, c, h, src, tg, root, up, nt0, True, s, pr, pt, pp, wk
+            )  # fmt: skip
+            if abs(rng - r) <= 1e-9 * max(1.0, r):
+                n0 = z0.size
+                row = np.empty(_N_COLS)
+                row[_C_THETA] = root
+                row[_C_UP] = 1.0 if up else 0.0
+                row[_C_N] = nt0
+                row[_C_TIME] = tim
+                row[_C_RANGE] = rng
+                row[_C_DRDP] = drdp
+                deriv = np.full(6 + 2 * n0, np.nan)
+                _derivatives(z, c, h, src, wi, ww, n0, tg, root, up, nt0, drdp, deriv)
+                return _fls_outputs(-1, row, deriv, sonar, heading, contact, n0)
+    return _fls_kernel(
+        z0, c0, sonar, heading, contact, bottom, hint_theta, hint_tau, s_tau, s_theta, -1, -1,
+        max_turns,
+    )  # fmt: skip
+
+
+@njit(**_JIT)
 def _fls_many_kernel(
     z_all, c_all, n_nodes, profile, sonar, heading, contact, bottom, hint_theta, hint_tau,
-    s_tau, s_theta, max_turns, up_out, meas, d_sonar, d_contact, d_speed,
+    s_tau, s_theta, max_turns, theta0, up0, nt0, up_out, nt_out, meas, d_sonar, d_contact,
+    d_speed, start, stop,
 ):  # fmt: skip
-    """:func:`_fls_kernel` for many contacts at once, in parallel (one per thread).
+    """:func:`_fls_tracked` for contacts ``start`` to ``stop`` (GIL released: threads
+    may share the arrays, each on its own rows).
 
     Contact ``i`` is seen through profile ``profile[i]``: the first
     ``n_nodes[p]`` entries of row ``p`` of ``z_all`` / ``c_all``. Results go
     to the output arrays, row ``i`` (``d_speed[i, :, :n_nodes[p]]``).
     """
-    for i in prange(sonar.shape[0]):
+    for i in range(start, stop):
         p = profile[i]
         n0 = n_nodes[p]
         z0 = np.ascontiguousarray(z_all[p, :n0])
         c0 = np.ascontiguousarray(c_all[p, :n0])
-        _, up, _, m, ds, dc, dv = _fls_kernel(
+        _, up, nt, m, ds, dc, dv = _fls_tracked(
             z0, c0, sonar[i], heading[i], contact[i], bottom[i], hint_theta[i], hint_tau[i],
-            s_tau[i], s_theta[i], -1, -1, max_turns,
+            s_tau[i], s_theta[i], max_turns, theta0[i], up0[i], nt0[i],
         )  # fmt: skip
         up_out[i] = up
+        nt_out[i] = nt
         meas[i] = m
         d_sonar[i] = ds
         d_contact[i] = dc

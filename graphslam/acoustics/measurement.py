@@ -21,6 +21,8 @@ eigenray, is the caller's business: this returns NaN there.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -384,6 +386,14 @@ def fls_single(
     )  # fmt: skip
 
 
+def _threads() -> int:
+    """CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def fls_many(
     depth_m,
     speed_mps,
@@ -397,8 +407,10 @@ def fls_many(
     two_way_time_hint_s,
     sigma_time_s,
     sigma_elevation_rad,
+    *,
+    track=None,
 ):
-    """:func:`fls_single` for N contacts in one compiled call, spread over the CPU's threads.
+    """:func:`fls_single` for N contacts in compiled code, the rows spread over the CPUs.
 
     Contact ``i`` (``sonar[i]``, ``contact[i]``: (east, north, depth), m) is
     seen through profile ``profile[i]``, whose nodes are the first
@@ -406,22 +418,32 @@ def fls_many(
     (P, max nodes). The other arguments are (N,) arrays of what
     :func:`fls_single` takes one at a time.
 
-    Returns ``(up (N,), meas (N, 3), d_sonar (N, 3, 3), d_contact (N, 3, 3),
-    d_speed (N, 3, max nodes))``, each row what :func:`fls_single` returns
-    (``d_speed`` zero past the row's own nodes). ``up`` is -1 without an
-    eigenray and -2 where :func:`fls_single` would raise (a point outside
-    its profile, a contact below ``bottom_depth_m``, zero horizontal range):
-    call :func:`fls_single` on those rows for the error.
+    Returns ``(up (N,), turns (N,), meas (N, 3), d_sonar (N, 3, 3),
+    d_contact (N, 3, 3), d_speed (N, 3, max nodes))``, each row what
+    :func:`fls_single` returns (``d_speed`` zero past the row's own nodes).
+    ``up`` is -1 without an eigenray and -2 where :func:`fls_single` would
+    raise (a point outside its profile, a contact below ``bottom_depth_m``,
+    zero horizontal range): call :func:`fls_single` on those rows for the
+    error.
+
+    ``track``, ``(up, turns, launch |θ|)`` of each row from an earlier call
+    (e.g. the previous iterate of a solver), continues each row's branch:
+    Newton from the earlier launch angle on the same branch, the full
+    search of every branch only where that finds no ray to the contact
+    (rows with ``up < 0`` or a NaN angle get the full search). Near the
+    earlier point this is the same eigenray as the full search, without
+    it; it differs only where another branch has become nearer the hint.
     """
-    z_all = np.ascontiguousarray(depth_m, dtype=float)
-    c_all = np.ascontiguousarray(speed_mps, dtype=float)
-    n_nodes = np.ascontiguousarray(n_nodes, dtype=np.int64)
-    profile = np.ascontiguousarray(profile, dtype=np.int64)
-    sonar = np.ascontiguousarray(sonar, dtype=float).reshape(-1, 3)
-    contact = np.ascontiguousarray(contact, dtype=float).reshape(-1, 3)
+    # C-ordered, writable (numba compiles read-only arrays, e.g. broadcasts, apart).
+    z_all = np.require(depth_m, float, ["C", "W"])
+    c_all = np.require(speed_mps, float, ["C", "W"])
+    n_nodes = np.require(n_nodes, np.int64, ["C", "W"])
+    profile = np.require(profile, np.int64, ["C", "W"])
+    sonar = np.require(sonar, float, ["C", "W"]).reshape(-1, 3)
+    contact = np.require(contact, float, ["C", "W"]).reshape(-1, 3)
     n = sonar.shape[0]
     columns = [
-        np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
+        np.array(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
         for x in (heading_rad, bottom_depth_m, elevation_hint_rad, two_way_time_hint_s,
                   sigma_time_s, sigma_elevation_rad)
     ]  # fmt: skip
@@ -433,7 +455,15 @@ def fls_many(
     with np.errstate(invalid="ignore"):
         ok = (top <= sz) & (sz <= bottom) & (bottom <= end) & (top <= cz) & (cz <= bottom)
         ok &= r > 0.0
+    if track is None:
+        up0, nt0, theta0 = np.full(n, -1), np.zeros(n), np.full(n, np.nan)
+    else:
+        up0, nt0, theta0 = track
+    up0 = np.array(np.broadcast_to(up0, (n,)), dtype=np.int64)
+    nt0 = np.array(np.broadcast_to(nt0, (n,)), dtype=np.int64)
+    theta0 = np.array(np.broadcast_to(theta0, (n,)), dtype=float)
     up = np.full(n, -2, dtype=np.int64)
+    turns = np.full(n, -1, dtype=np.int64)
     meas = np.full((n, 3), np.nan)
     d_sonar = np.full((n, 3, 3), np.nan)
     d_contact = np.full((n, 3, 3), np.nan)
@@ -442,18 +472,29 @@ def fls_many(
     if rows.size:
         out = (
             np.empty(rows.size, dtype=np.int64),
+            np.empty(rows.size, dtype=np.int64),
             np.empty((rows.size, 3)),
             np.empty((rows.size, 3, 3)),
             np.empty((rows.size, 3, 3)),
             np.zeros((rows.size, 3, z_all.shape[1])),
         )
-        _fastray._fls_many_kernel(
+        args = (
             z_all, c_all, n_nodes, profile[rows], sonar[rows], heading[rows], contact[rows],
-            bottom[rows], hint_theta[rows], hint_tau[rows], s_tau[rows], s_theta[rows], 4, *out,
+            bottom[rows], hint_theta[rows], hint_tau[rows], s_tau[rows], s_theta[rows], 4,
+            theta0[rows], up0[rows], nt0[rows], *out,
         )  # fmt: skip
-        for full, part in zip((up, meas, d_sonar, d_contact, d_speed), out, strict=True):
+        # The kernel releases the GIL: one slice of the rows per CPU.
+        cuts = np.linspace(0, rows.size, min(_threads(), rows.size) + 1).astype(int)
+        jobs = list(zip(cuts[:-1], cuts[1:], strict=True))
+        if len(jobs) == 1:
+            _fastray._fls_many_kernel(*args, 0, rows.size)
+        else:
+            with ThreadPoolExecutor(len(jobs)) as pool:
+                for done in [pool.submit(_fastray._fls_many_kernel, *args, a, b) for a, b in jobs]:
+                    done.result()
+        for full, part in zip((up, turns, meas, d_sonar, d_contact, d_speed), out, strict=True):
             full[rows] = part
-    return up, meas, d_sonar, d_contact, d_speed
+    return up, turns, meas, d_sonar, d_contact, d_speed
 
 
 def predict_fls_single(

@@ -297,6 +297,9 @@ class GraphBuilder:
 
     log: MissionLog
     config: SmootherConfig = field(default_factory=SmootherConfig)
+    # False: ping() leaves the acoustic factors out of its graph (the batch
+    # smoother evaluates them as one block); ping_terms lists them either way.
+    acoustic_factors: bool = True
 
     def __post_init__(self) -> None:
         # Bad rows are dropped (and counted) before any factor is built: docs/faults.md.
@@ -332,8 +335,8 @@ class GraphBuilder:
         self.n_restarted = 0
         # Detection row -> the evaluation its acoustic factor calls (fault report).
         self.evaluations: dict[int, AcousticEvaluation] = {}
-        # The acoustic factors of the last ping() call: (index in its graph, term).
-        self.ping_terms: list[tuple[int, AcousticTerm]] = []
+        # The acoustic factors of the last ping() call.
+        self.ping_terms: list[AcousticTerm] = []
         self.skipped_unlabelled = 0
         self.associated = 0
         self.n_new_contacts = 0
@@ -413,8 +416,9 @@ class GraphBuilder:
 
         ``estimate_of(key)`` returns the current estimate of an existing
         variable (for initial guesses); it is only called for keys of
-        earlier pings. Afterwards :attr:`ping_terms` lists the acoustic
-        factors of the returned graph as (index in it, term).
+        earlier pings. Afterwards :attr:`ping_terms` lists the ping's
+        acoustic factors as terms (in the returned graph unless
+        ``acoustic_factors`` is False).
         """
         log, cfg = self.log, self.config
         graph = gtsam.NonlinearFactorGraph()
@@ -646,8 +650,9 @@ class GraphBuilder:
             extra_cov=extra,
             evaluation=evaluation,
         )
-        self.ping_terms.append((graph.size(), term))
-        graph.add(term.factor())
+        self.ping_terms.append(term)
+        if self.acoustic_factors:
+            graph.add(term.factor())
         return True
 
     def _retry_pending(self, graph, values, k, estimate_of, epoch):
@@ -1358,28 +1363,28 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     runs with the Values held by Python (no copies): per iteration one
     linearization, a damped sparse solve (COLAMD ordering computed once)
     and one error evaluation per trial step (:func:`_levenberg_marquardt`).
-    The acoustic factors, nearly all of the graph, are evaluated together
-    by an :class:`~factors.acoustic.AcousticBlock` (one multi-threaded
-    compiled call per point instead of a Python callback per factor); the
-    other factors are GTSAM's. At most ``config.batch_iterations``
-    linearizations. Initial values come from a dead-reckoning sweep of the
-    same builder; marginals, when asked for, from one QR iSAM2 batch update
-    at the solution. ``info["batch_iterations"]``, ``info["batch_error"]``
-    and, per accepted step, ``info["batch_errors"]`` and
-    ``info["batch_steps"]`` (the largest update component) say how it went.
+    The acoustic factors, nearly all of the problem, are evaluated together
+    by an :class:`~factors.acoustic.AcousticBlock` (compiled code over all
+    CPUs, each eigenray continued from the previous iterate's) instead of
+    one Python callback per factor; the other factors are GTSAM's. At most
+    ``config.batch_iterations`` linearizations. Initial values come from a
+    dead-reckoning sweep of the same builder; marginals, when asked for,
+    from one QR iSAM2 batch update at the solution. ``info["batch_iterations"]``,
+    ``info["batch_error"]`` and, per accepted step, ``info["batch_errors"]``
+    and ``info["batch_steps"]`` (the largest update component) say how it went.
     """
     config = config or SmootherConfig()
     log = log.without_truth()
-    builder = GraphBuilder(log, config)
+    builder = GraphBuilder(log, config, acoustic_factors=False)
     log = builder.log  # screened: faulty rows dropped (docs/faults.md)
     t_start = time.perf_counter()
-    graph, values, terms = build_batch(builder)
-    rest, block = split_acoustic(graph, terms)
+    rest, values, terms = build_batch(builder)
+    block = AcousticBlock(terms)
     result, summary = _levenberg_marquardt(
         rest,
         values,
         block=block,
-        ordering=graph.orderingCOLAMD(),
+        ordering=batch_ordering(rest, terms),
         max_iterations=config.batch_iterations,
     )
     block.store(result)  # the fault report reads the final evaluations
@@ -1387,7 +1392,7 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     if config.marginals:
         isam = gtsam.ISAM2(_isam_params(config, builder.eof_modes()))
         lin_point = isam.getLinearizationPoint()  # held on purpose: no Values copies
-        isam.update(graph, result)
+        isam.update(with_acoustic(rest, terms), result)
     run_time = time.perf_counter() - t_start
     latency = np.full(len(log.pings), np.nan)
     est = _products(
@@ -1402,28 +1407,35 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
 def build_batch(builder: GraphBuilder):
     """Every ping of the builder's log: ``(graph, initial values, acoustic terms)``.
 
-    The terms are ``(index in graph, AcousticTerm)`` of its acoustic factors.
+    The graph holds the acoustic factors only if ``builder.acoustic_factors``.
     """
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    terms: list[tuple[int, AcousticTerm]] = []
+    terms: list[AcousticTerm] = []
     for k in range(len(builder.log.pings)):
         g, v = builder.ping(k, values.atVector)
-        offset = graph.size()
-        terms.extend((offset + i, term) for i, term in builder.ping_terms)
+        terms.extend(builder.ping_terms)
         graph.push_back(g)
         values.insert(v)
     return graph, values, terms
 
 
-def split_acoustic(graph: gtsam.NonlinearFactorGraph, terms):
-    """``graph`` without its acoustic factors, and those as one :class:`AcousticBlock`."""
-    acoustic = {i for i, _ in terms}
-    rest = gtsam.NonlinearFactorGraph()
+def with_acoustic(graph: gtsam.NonlinearFactorGraph, terms) -> gtsam.NonlinearFactorGraph:
+    """A copy of ``graph`` with the terms' acoustic factors added."""
+    full = gtsam.NonlinearFactorGraph(graph)
+    for term in terms:
+        full.add(term.factor())
+    return full
+
+
+def batch_ordering(graph: gtsam.NonlinearFactorGraph, terms) -> gtsam.Ordering:
+    """COLAMD ordering of ``graph`` with the terms' factors, from the keys alone."""
+    symbolic = gtsam.SymbolicFactorGraph()
     for i in range(graph.size()):
-        if i not in acoustic:
-            rest.push_back(graph.at(i))
-    return rest, AcousticBlock(term for _, term in terms)
+        symbolic.push_back(gtsam.SymbolicFactor(*graph.at(i).keys()))
+    for term in terms:
+        symbolic.push_back(gtsam.SymbolicFactor(*term.keys))
+    return gtsam.Ordering.ColamdSymbolicFactorGraph(symbolic)
 
 
 def _levenberg_marquardt(
@@ -1469,6 +1481,21 @@ def _levenberg_marquardt(
         return linear
 
     dims = [(key, values.atVector(key).size) for key in values.keys()]
+    units = {dim: gtsam.noiseModel.Unit.Create(dim) for _, dim in dims}
+    dampings: dict[float, gtsam.GaussianFactorGraph] = {}
+
+    def damping(lam: float) -> gtsam.GaussianFactorGraph:
+        """√λ I on every variable (the same few λ recur: kept)."""
+        if lam not in dampings:
+            graph_lam = gtsam.GaussianFactorGraph()
+            root = np.sqrt(lam)
+            for key, dim in dims:
+                graph_lam.push_back(
+                    gtsam.JacobianFactor(key, root * np.eye(dim), np.zeros(dim), units[dim])
+                )
+            dampings[lam] = graph_lam
+        return dampings[lam]
+
     error = total_error(values)
     initial_error = error
     lam = initial_lambda
@@ -1482,13 +1509,7 @@ def _levenberg_marquardt(
         while lam <= max_lambda:
             damped = gtsam.GaussianFactorGraph()
             damped.push_back(linear)
-            root = np.sqrt(lam)
-            for key, dim in dims:
-                damped.push_back(
-                    gtsam.JacobianFactor(
-                        key, root * np.eye(dim), np.zeros(dim), gtsam.noiseModel.Unit.Create(dim)
-                    )
-                )
+            damped.push_back(damping(lam))
             try:
                 delta = damped.optimize(ordering)
             except RuntimeError:
@@ -1509,7 +1530,7 @@ def _levenberg_marquardt(
             break
         decrease = error - trial_error
         converged = decrease <= relative_tolerance * error or decrease <= absolute_tolerance
-        steps.append(float(max((np.abs(delta.at(key)).max() for key, _ in dims), default=0.0)))
+        steps.append(float(np.abs(delta.vector()).max(initial=0.0)))
         errors.append(float(trial_error))
         values, error = trial, trial_error
         lam = max(lam / lambda_factor, 1e-10)

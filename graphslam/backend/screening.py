@@ -677,7 +677,6 @@ def runtime_faults(builder, result) -> dict:
             no_ray.append(row)
             continue
         k = int(det.ping_index[row])
-        arrival = FlsArrival.from_row(det, row, builder.heading_at(float(log.pings.time_s[k])))
         epoch = builder.epoch_of(k)
         model = builder.model_of(epoch)  # epochs across an EOF-group crossing differ
         coeff = result.atVector(A(epoch)) if model.n_coefficients else None
@@ -685,16 +684,23 @@ def runtime_faults(builder, result) -> dict:
         # The factor's own evaluation: free where the solver evaluated it last.
         evaluate = builder.evaluations.get(int(row))
         if evaluate is not None:
+            arrival = evaluate.arrival
             err, *_, ok = evaluate(sonar, contact, coeff)
         else:
+            heading = builder.heading_at(float(log.pings.time_s[k]))
+            arrival = FlsArrival.from_row(det, row, heading)
             err, *_, ok = acoustic_error(arrival, model, sonar, contact, coeff)
         if not ok:
             no_ray.append(row)
             continue
-        whitened = float(np.max(np.abs(err / arrival.noise_sigmas())))
+        whitened = max(
+            abs(err[0] / arrival.sigma_time_s),
+            abs(err[1] / arrival.sigma_elevation_rad),
+            abs(err[2] / arrival.sigma_bearing_rad),
+        )
         if cfg.huber_k is not None and whitened > cfg.huber_k:
             huber.append(row)
-            huber_value.append(whitened)
+            huber_value.append(float(whitened))
     rows = np.asarray(no_ray, dtype=int)
     report.add(
         "no_eigenray", "detections", source[rows], "two_way_time_s", det.two_way_time_s[rows]
