@@ -395,8 +395,8 @@ class AcousticBlock:
     its previous evaluation: Newton from that launch angle on the same
     branch (``fls_many(track=...)``), the full search of every branch only
     where the ray is lost. A solver's iterates move little, so this is the
-    full search's eigenray at a fraction of its cost (the bench geometry:
-    about 4x fewer microseconds per term); the first evaluation, and any
+    full search's eigenray at under a third of its cost (16 against 52 µs
+    in the benchmark's geometry); the first evaluation, and any
     after a lost ray, is the full search. It differs from the factor's own
     evaluation only where another branch has become nearer the
     measurement than the one followed.

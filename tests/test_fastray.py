@@ -486,3 +486,39 @@ def test_fls_many_is_fls_single_row_by_row():
         assert np.array_equal(d_speed[i, :, : ssp.n_nodes], ref_v)
         assert not np.any(d_speed[i, :, ssp.n_nodes :])
     assert found > n // 2
+
+
+def test_fls_many_continues_each_branch_from_the_last_launch_angle():
+    """Tracked from the eigenrays at nearby points, fls_many finds the very eigenrays the
+    full search finds (same branch, times and Jacobians to 1e-12); a NaN or lost start
+    falls back to the full search."""
+    from graphslam.acoustics.measurement import fls_many
+
+    rng = np.random.default_rng(5)
+    n = 200
+    depth, speed = np.asarray(SUMMER.depth_m, float)[None], np.asarray(SUMMER.speed_mps, float)
+    speed = speed[None]
+    sonar = np.column_stack([rng.uniform(-20, 20, (n, 2)), rng.uniform(20, 100, n)])
+    contact = np.column_stack([rng.uniform(-800, 800, (n, 2)), rng.uniform(150, 240, n)])
+    heading = rng.uniform(-np.pi, np.pi, n)
+
+    def run(s, c, track=None):
+        return fls_many(
+            depth, speed, [SUMMER.n_nodes], np.zeros(n, int), s, heading, c,
+            np.maximum(s[:, 2], c[:, 2]), 0.2, 0.8, 1e-3, 1e-2, track=track,
+        )  # fmt: skip
+
+    first = run(sonar, contact)
+    moved_s = sonar + rng.normal(0.0, 2.0, sonar.shape)
+    moved_c = contact + rng.normal(0.0, 2.0, contact.shape)
+    full = run(moved_s, moved_c)
+    launch = np.abs(first[2][:, 1])
+    launch[:5] = np.nan  # no start: the full search
+    launch[5:10] = 1.5  # a start on no ray to the contact: lost, the full search
+    tracked = run(moved_s, moved_c, track=(first[0], first[1], launch))
+    found = full[0] >= 0
+    assert found.sum() > n // 2
+    assert np.array_equal(tracked[0], full[0])
+    assert np.array_equal(tracked[1], full[1])
+    for a, b in zip(tracked[2:], full[2:], strict=True):
+        assert_allclose(a[found], b[found], rtol=1e-12, atol=1e-12)
