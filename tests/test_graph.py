@@ -64,14 +64,25 @@ def _true_positions(log, est):
 def test_online_and_batch_agree(online, batch):
     """Same factors both ways: estimates agree far inside their uncertainty.
 
-    The tolerance, 2 cm, is the solvers' own: iSAM2 relinearizes a variable only when
-    its update exceeds ``relinearize_threshold`` (0.01), so online and batch stop at
-    linearization points up to about that far apart (1.07 cm measured on this log with
-    the seabed factors).
+    iSAM2 relinearizes a variable only when its update exceeds the threshold
+    (``RELINEARIZE_THRESHOLDS``: 1 m for positions, 0.5 m for contacts), so online
+    and batch stop at linearization points up to that far apart; over such a
+    distance the factors are nearly linear, and the estimates differ by a few
+    hundredths of their own σ (0.012 σ for positions, 0.039 σ for contacts and
+    0.10 σ for the bias measured on this log; 5 cm at most). Tolerance: 0.1 σ per
+    component of positions and contacts, 0.2 σ for the bias.
     """
-    assert_allclose(online.position_m, batch.position_m, rtol=0, atol=2e-2)
-    assert_allclose(online.contact_m, batch.contact_m, rtol=0, atol=2e-2)
-    assert_allclose(online.bias_mps, batch.bias_mps, rtol=0, atol=1e-3)
+
+    def sigmas(cov):
+        return np.sqrt(np.einsum("kii->ki", cov))
+
+    for field, cov, tol in (
+        ("position_m", "position_cov_m2", 0.1),
+        ("contact_m", "contact_cov_m2", 0.1),
+        ("bias_mps", "bias_cov", 0.2),
+    ):
+        diff = np.abs(getattr(online, field) - getattr(batch, field))
+        assert np.all(diff <= tol * sigmas(getattr(online, cov))), field
 
 
 def test_estimates_are_consistent_with_their_covariance(log, online):

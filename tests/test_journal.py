@@ -288,13 +288,15 @@ def _cli(log_path, journal, out, *, resume: bool):
 
 
 def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_estimate(tmp_path):
-    log_path = write_log(mission(30.0), tmp_path / "mission.nc")  # 21 pings, no contacts
+    # 101 pings, no contacts: a ping takes about a millisecond, so between two polls
+    # (20 ms) the child may write a dozen; the kills aim at the first half.
+    log_path = write_log(mission(150.0), tmp_path / "mission.nc")
     log = read_log(log_path)
     n = len(log.pings)
     reference = _arrays(smooth_online(log, SmootherConfig()))
     journal, out = tmp_path / "journal", tmp_path / "out"
     rng = np.random.default_rng(20261214)
-    targets = np.sort(rng.choice(np.arange(1, n - 2), size=3, replace=False))
+    targets = np.sort(rng.choice(np.arange(1, n // 2), size=3, replace=False))
     counts = []
     for i, target in enumerate(targets):
         proc = _cli(log_path, journal, out, resume=i > 0)

@@ -77,8 +77,12 @@ REACQUIRED_VARIABLE = 1 << 40
 # iSAM2 relinearizes a variable when a component of its update exceeds these
 # (SmootherConfig.relinearize_threshold): positions, contacts and seabed depth in m
 # (seabed slopes: that depth over half a patch), EOF coefficients in m/s, and the
-# INS bias, which only linear factors touch, effectively never.
-RELINEARIZE_THRESHOLDS = (("x", 0.2), ("l", 0.2), ("s", 0.2), ("a", 0.05), ("b", 1.0))
+# INS bias, which only linear factors touch, effectively never. An acoustic factor
+# linearized δ away from the estimate errs by about δ²/2r in range (5 mm for 1 m
+# at 100 m, 0.03 σ of the two-way time); every update moves the whole track a
+# little, so a tighter pose threshold relinearizes more poses each ping the longer
+# the mission (0.2 m: 40 variables per update at ping 50, 180 at ping 350).
+RELINEARIZE_THRESHOLDS = (("x", 1.0), ("l", 0.5), ("s", 0.2), ("a", 0.05), ("b", 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -130,9 +134,11 @@ class SmootherConfig:
         this: one number for every component of every variable (GTSAM's own
         form), or per variable kind, ``(("x", 0.2), ...)`` by the key letters
         of :mod:`factors.keys` in their units (seabed slopes: the depth
-        threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`]. The
-        uniform 0.01 of earlier versions relinearized nearly every acoustic
-        factor at every ping.
+        threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`: 1 m
+        for positions, 0.5 m for contacts]. The uniform 0.01 of earlier
+        versions relinearized nearly every acoustic factor at every ping;
+        0.2 m for positions and contacts still let the count grow with the
+        mission.
     factorization : str
         iSAM2 factorization, "QR" (robust to ill-conditioning) or "CHOLESKY" ["QR"].
     batch_iterations : int
