@@ -196,7 +196,7 @@ def _run_chain(lag, n, k_bad, extra):
                     frozen.insert(key, current.atVector(key))
                     del last_seen[key]
             known = _merged(frozen, current)
-        current = solver.update(k, graph, values, stamps, known)
+        current = solver.update(k, graph, values, stamps, lambda known=known: known)
     return solver, (_merged(frozen, current) if lag is not None else current), current
 
 

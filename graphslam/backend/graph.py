@@ -1145,12 +1145,12 @@ class _RecoveringSolver:
                 )
         return estimate
 
-    def update(self, k, graph, values, stamps, known: gtsam.Values) -> gtsam.Values:
+    def update(self, k, graph, values, stamps, known) -> gtsam.Values:
         """Add ping ``k``'s factors and new variables; the new estimate.
 
-        ``known`` holds the current value of every variable already in the
-        problem (for fixed-lag, those that left the window too): the initial
-        values of a rebuild.
+        ``known()`` returns the current value of every variable already in
+        the problem (for fixed-lag, those that left the window too): the
+        initial values of a rebuild, made only if one is needed.
         """
         check = list(values.keys()) + list(graph.keyVector())
         try:
@@ -1163,7 +1163,7 @@ class _RecoveringSolver:
         return estimate
 
     def _recover(self, k, graph, values, stamps, known, first: Exception) -> gtsam.Values:
-        init = gtsam.Values(known)
+        init = gtsam.Values(known())
         init.insert(values)
         remedies = []
         if self.factorization != "QR":
@@ -1286,7 +1286,6 @@ def smooth_online(
                 _journal_ping(writer, replay, builder, k)
             graph, values = builder.ping(k, current.atVector)
             new_stamps: dict[int, float] = {}
-            known = current
             leaving = []
             if lag is not None:
                 stamp = float(times[k])
@@ -1306,7 +1305,10 @@ def smooth_online(
                             frozen_cov[key] = state.marginal(key, current.atVector(key).size)
                         del last_seen[key]
                         leaving.append(key)
-                known = _merged(frozen, current)
+
+            def known(current=current):  # only a recovery needs it (a whole copy)
+                return current if lag is None else _merged(frozen, current)
+
             current = state.update(k, graph, values, new_stamps, known)
             builder.retire(leaving)
             latency[k] = time.perf_counter() - t0
