@@ -536,6 +536,8 @@ class GraphBuilder:
         """Seabed factors of ping k: its bottom returns, one factor per seabed patch."""
         cfg, fan = self.config, self.log.fan
         rows = self._fan_rows[k]
+        if rows.size < 3:
+            return  # a patch's factor needs three returns of the ping
         n_use = min(rows.size, max(3, int(cfg.seabed_returns_per_ping)))
         rows = rows[np.unique(np.linspace(0, rows.size - 1, n_use).round().astype(int))]
         sig_t = _sensor(self.log, "fls", "sigma_time_s", 2e-4)
