@@ -4,6 +4,10 @@ seed-4.1-nav-correction (seed §4.1): after 40 pings the contact depth, the INS 
 position are each within 2σ of their own reported uncertainty, and the contact depth error is
 at least 5 times smaller than inverting the same pings with the outdated profile (the SXBT cast
 20 nmi back) and dead reckoning, as the boat's sonar does.
+
+seed-4.2-eof (seed §4.2): the EOF coefficients converge within 2σ of the truth's
+projection, and the SSP RMS error over the insonified column is below 1 m/s (batch, with
+SSP epochs of 100 pings: the water changes along the track).
 """
 
 import numpy as np
@@ -73,3 +77,46 @@ def test_seed41_drift_and_position_within_2_sigma(seed41):
     )
     pos_err = est.position_m[-1] - pos_true
     assert np.all(np.abs(pos_err) <= 2.0 * np.sqrt(np.diag(est.position_cov_m2[-1]))), pos_err
+
+
+# -- seed-4.2-eof: the EOF coefficients -------------------------------------------------
+
+# The shelf-break water changes along this 1.5 km track (the true c(55 m) moves by
+# 1.9 m/s in the 10 minutes): one profile for the whole log cannot follow it, and mode 1
+# ends 3.8 sigma off (batch, single epoch). SSP epochs of 100 pings (150 s) tied by the
+# default random walk do (200 pings: also within 2 sigma; 50: mode 1 at -1.96 sigma).
+SEED42_CONFIG = {"eof_epoch_pings": 100}
+
+
+@pytest.fixture(scope="module")
+def seed42():
+    from graphslam.backend.graph import GraphBuilder, SmootherConfig, smooth_batch
+
+    log = load_scenario("seed-4.2-eof").simulate()
+    config = SmootherConfig(**SEED42_CONFIG)
+    basis = GraphBuilder(log.without_truth(), config).model.basis
+    return log, smooth_batch(log, config), basis
+
+
+def test_seed42_eof_coefficients_converge_within_2_sigma_of_the_truths_projection(seed42):
+    """The final epoch's coefficients against the least-squares projection of the true
+    profile at the last ping onto the basis (z = -1.1, +1.5, -0.1 measured). Earlier
+    epochs, against the truth averaged over their pings: mode 1 at +2.5 sigma in the
+    first 100 pings, then +0.8, -1.3, -1.1; modes 2 and 3 within 1.1 sigma throughout."""
+    log, est, basis = seed42
+    assert log.meta["seed"] == 42
+    assert est.eof_coefficients.shape == (5, 3)
+    truth = log.truth
+    last = np.interp(basis.depth_m, truth.ssp_depth_m, truth.ssp_speed_mps[-1])
+    target = basis.modes @ (last - basis.mean_mps)
+    e = est.ssp_epoch_of_ping[-1]
+    z = (est.eof_coefficients[e] - target) / np.sqrt(np.diag(est.eof_cov[e]))
+    assert np.all(np.abs(z) <= 2.0), z
+
+
+def test_seed42_ssp_rms_over_the_insonified_column_below_1_mps(seed42):
+    """0.40 m/s measured (0.67 with a single epoch)."""
+    from graphslam.backend.metrics import metrics
+
+    log, est, _ = seed42
+    assert metrics(log, est)["ssp_rms_mps"] < 1.0
