@@ -106,7 +106,13 @@ class SmootherConfig:
         and distorts the rest of the column.
     eof_epoch_pings : int or None
         Start a new SSP epoch every this many pings, tied to the previous
-        one by a random walk [None: one epoch for the whole log].
+        one by a random walk [None: one epoch for the whole log]. Where the
+        water changes along the track one profile cannot follow it: on
+        seed-4.2-eof (the true c(55 m) moves 1.9 m/s in 10 min) a single
+        epoch leaves EOF mode 1 3.8σ off, 100-ping epochs bring every mode
+        within 2σ (``tests/test_acceptance.py``). Not the default: on the
+        seed-5.2 loop 100-ping epochs made the SSP worse on two of three
+        seeds (1.2 → 4.3 and 1.2 → 1.7 m/s; 4.3 → 3.5 on the third).
     eof_walk_sigma_mps : float
         1σ change of each coefficient between epochs (m/s) [0.5].
     eof_crossing : bool
