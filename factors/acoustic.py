@@ -445,6 +445,7 @@ class AcousticBlock:
         self._unit = gtsam.noiseModel.Unit.Create(3)
         self._point: bytes | None = None
         self._result = None
+        self._inputs = None  # (sonar, contact, coefficients) of the last evaluation
 
     def __len__(self) -> int:
         return len(self.terms)
@@ -497,6 +498,7 @@ class AcousticBlock:
             stats.evaluations += int(np.count_nonzero(compiled))
             stats.inactive += int(np.count_nonzero(~ok & compiled))
         self._point, self._result = point, (err, h_sonar, h_contact, h_coeff, ok)
+        self._inputs = (sonar, contact, coeffs)
         return self._result
 
     def _whitened(self, values):
@@ -542,14 +544,13 @@ class AcousticBlock:
     def store(self, values: gtsam.Values) -> None:
         """Leave each term's evaluation holding its result at ``values`` (as its factor would)."""
         err, h_sonar, h_contact, h_coeff, ok = self.evaluate(values)
+        sonar, contact, coeffs = self._inputs  # the very vectors of values, gathered
         for i, t in enumerate(self.terms):
-            coeff = values.atVector(t.keys[2]) if len(t.keys) == 3 else None
-            k = self._k[self._profile[i]]
+            p = self._profile[i]
+            k = self._k[p]
             result = (err[i].copy(), h_sonar[i].copy(), h_contact[i].copy(),
                       h_coeff[i, :, :k].copy(), bool(ok[i]))  # fmt: skip
-            t.evaluation.prime(
-                values.atVector(t.keys[0]), values.atVector(t.keys[1]), coeff, result
-            )
+            t.evaluation.prime(sonar[i], contact[i], coeffs[p], result)
 
 
 def velocimeter_error(speed_mps: float, model: SspModel, sonar, coefficients):

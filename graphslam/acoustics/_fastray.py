@@ -1314,19 +1314,14 @@ def _fls_outputs(count, row, d, sonar, heading, contact, n0):
 
 
 @njit(**_JIT)
-def _track(z, c, h, src, tg, theta0, up, nt):
+def _track(z, c, h, src, tg, theta0, up, nt, s, pr, pt, pp, wk):
     """The root of branch (up, nt) reached from θ0 by safeguarded Newton; NaN if none.
 
     Stays inside θ0's interval between the breakpoints (and on θ0's side of
     the target's own turning-point angle), as the full search brackets
     there; at most 8 Newton steps to a sign change, then :func:`_refine`.
+    ``s`` to ``wk`` are :func:`_eval`'s work arrays.
     """
-    n = z.size
-    s = np.empty(n)
-    pr = np.empty(n)
-    pt = np.empty(n)
-    pp = np.empty(n)
-    wk = np.empty((3, n))
     r = tg[1]
     c_s = c[src]
     breaks = _breakpoints(c, src)
@@ -1396,14 +1391,14 @@ def _fls_tracked(
         z, c, h, src, wi, ww = _medium(z0, c0, sonar[2], bottom)
         tg = _target(z, c, h, src, contact[2], r)
         up = up0 == 1
-        root = _track(z, c, h, src, tg, theta0, up, nt0)
+        n = z.size
+        s = np.empty(n)
+        pr = np.empty(n)
+        pt = np.empty(n)
+        pp = np.empty(n)
+        wk = np.empty((3, n))
+        root = _track(z, c, h, src, tg, theta0, up, nt0, s, pr, pt, pp, wk)
         if np.isfinite(root):
-            n = z.size
-            s = np.empty(n)
-            pr = np.empty(n)
-            pt = np.empty(n)
-            pp = np.empty(n)
-            wk = np.empty((3, n))
             rng, tim, drdp, _, _, _, _ = _eval(
                 z, c, h, src, tg, root, up, nt0, True, s, pr, pt, pp, wk
             )  # fmt: skip
