@@ -34,11 +34,14 @@ import time
 from contextlib import contextmanager
 from unittest import mock
 
+import graphslam.factors.acoustic
 import gtsam
 import numpy as np
+from graphslam.factors.acoustic import AcousticBlock
+from graphslam.scenarios import sensors, trajectory
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.world import UniformWorld
 
-import factors.acoustic
-from factors.acoustic import AcousticBlock
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.acoustics._fastray import warm_up
 from graphslam.acoustics.measurement import predict_fls
@@ -52,9 +55,6 @@ from graphslam.backend.graph import (
     smooth_online,
     with_acoustic,
 )
-from scenarios import sensors, trajectory
-from scenarios.simulate import simulate_mission
-from scenarios.world import UniformWorld
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
@@ -109,7 +109,7 @@ def _numpy_single(ssp, sonar, heading_rad, contact, elevation_hint_rad, two_way_
 @contextmanager
 def numpy_eigenrays():
     """The acoustic factor on the numpy reference solver (the pre-compiled baseline)."""
-    with mock.patch.object(factors.acoustic, "fls_single", _numpy_single):
+    with mock.patch.object(graphslam.factors.acoustic, "fls_single", _numpy_single):
         yield
 
 
@@ -139,13 +139,13 @@ def bench_factor(log, config, repeat=5):
         graph.push_back(g)
         values.insert(v)
     calls = []
-    orig = factors.acoustic.acoustic_error
+    orig = graphslam.factors.acoustic.acoustic_error
 
     def record(*args):
         calls.append(args)
         return orig(*args)
 
-    with mock.patch.object(factors.acoustic, "acoustic_error", record):
+    with mock.patch.object(graphslam.factors.acoustic, "acoustic_error", record):
         graph.error(values)
     calls = calls[:40]
 

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+from graphslam.factors.keys import A, L, X
 
-from factors.keys import A, L, X
 from graphslam.acoustics import EOFBasis, SoundSpeedProfile
 from graphslam.acoustics.measurement import fls_many, fls_single
 

@@ -35,9 +35,9 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+from graphslam.factors.acoustic import FactorStats, LastPoint, SspModel
+from graphslam.factors.keys import A, L, S, X
 
-from factors.acoustic import FactorStats, LastPoint, SspModel
-from factors.keys import A, L, S, X
 from graphslam.acoustics import _fastray
 from graphslam.acoustics.measurement import predict_fls
 from graphslam.acoustics.ssp import PROFILE_FLOOR_M

@@ -297,7 +297,7 @@ def _cmd_demo_mismatch(args: argparse.Namespace) -> int:
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
-    from scenarios.config import list_presets
+    from graphslam.scenarios.config import list_presets
 
     presets = list_presets()
     width = max(len(name) for name, _ in presets)
@@ -308,7 +308,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from graphslam.missionlog import write_log
-    from scenarios.config import load_scenario
+    from graphslam.scenarios.config import load_scenario
 
     scenario = load_scenario(args.scenario)
     log = scenario.simulate(seed=args.seed)
@@ -342,9 +342,9 @@ def _cmd_world_figures(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from scenarios.blake_plateau import BlakePlateauWorld
-    from scenarios.figures import plot_seabed, plot_transit_profiles, plot_transit_section
-    from scenarios.transit import SabTransitWorld
+    from graphslam.scenarios.blake_plateau import BlakePlateauWorld
+    from graphslam.scenarios.figures import plot_seabed, plot_transit_profiles, plot_transit_section
+    from graphslam.scenarios.transit import SabTransitWorld
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -388,7 +388,7 @@ def _estimate_and_report(log, args) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from graphslam.missionlog import write_log
-    from scenarios.config import load_scenario
+    from graphslam.scenarios.config import load_scenario
 
     scenario = load_scenario(args.scenario)
     log = scenario.simulate(seed=args.seed)

@@ -9,7 +9,7 @@ README there); the water column is the Sippican XCTD-1 cast
 over the plateau). :class:`BlakePlateauWorld` puts seeded bottom contacts on
 that seabed and offers the XCTD (thinned and, if wanted, heaved by seeded
 internal waves) as the truth, with a few independently perturbed copies as
-historical casts. Reading the grid is :mod:`scenarios.grids`, the cast
+historical casts. Reading the grid is :mod:`graphslam.scenarios.grids`, the cast
 :func:`graphslam.acoustics.read_cast`; trajectories, sensors and logs are
 elsewhere.
 
@@ -39,18 +39,18 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-
-from graphslam.acoustics.casts import Cast, read_cast
-from graphslam.acoustics.ssp import SoundSpeedProfile, sound_speed_teos10
-from scenarios.grids import AsciiGrid, read_ascii_grid
-from scenarios.transit import (
+from graphslam.scenarios.grids import AsciiGrid, read_ascii_grid
+from graphslam.scenarios.transit import (
     EARTH_RADIUS_M,
     SECONDS_PER_DAY,
     SECONDS_PER_HOUR,
     WaveField,
     draw_wave_field,
 )
-from scenarios.world import Contacts, HistoricalCast, World
+from graphslam.scenarios.world import Contacts, HistoricalCast, World
+
+from graphslam.acoustics.casts import Cast, read_cast
+from graphslam.acoustics.ssp import SoundSpeedProfile, sound_speed_teos10
 
 __all__ = ["GROUP", "BlakePlateauConfig", "BlakePlateauWorld", "thin_cast"]
 
@@ -62,7 +62,7 @@ CAST_FILE = "C3_00011.EDF"
 
 
 def _data_path(name: str) -> Path:
-    return Path(str(resources.files("scenarios").joinpath("data", name)))
+    return Path(str(resources.files("graphslam.scenarios").joinpath("data", name)))
 
 
 def _profile_depth_grid_m(bottom_m: float) -> np.ndarray:

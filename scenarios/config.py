@@ -12,7 +12,7 @@ a key with ``_deg`` (``heading_deg``, ``turn_rate_deg_s``) sets the
 parameter with ``_rad`` in its place (converted), one with ``_nmi`` the
 parameter with ``_m``. Trajectories on the transit may start at ``start_along_nmi`` and
 ``start_cross_m`` instead of east/north. Presets ship as TOML files in
-``scenarios/presets/``. Simulation itself is :mod:`scenarios.simulate`'s.
+``scenarios/presets/``. Simulation itself is :mod:`graphslam.scenarios.simulate`'s.
 """
 
 from __future__ import annotations
@@ -26,14 +26,14 @@ from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
+from graphslam.scenarios import sensors, trajectory
+from graphslam.scenarios.blake_plateau import BlakePlateauConfig, BlakePlateauWorld
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.transit import SabTransitConfig, SabTransitWorld
+from graphslam.scenarios.world import UniformWorld, World
 
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.missionlog import MissionLog
-from scenarios import sensors, trajectory
-from scenarios.blake_plateau import BlakePlateauConfig, BlakePlateauWorld
-from scenarios.simulate import simulate_mission
-from scenarios.transit import SabTransitConfig, SabTransitWorld
-from scenarios.world import UniformWorld, World
 
 NAUTICAL_MILE_M = 1852.0
 PRESET_DIR = Path(__file__).with_name("presets")

@@ -1,6 +1,6 @@
 """Figures of the simulated worlds: the transit's sound speed section and profiles, a seabed map.
 
-Draws what :mod:`scenarios.transit` and :mod:`scenarios.blake_plateau`
+Draws what :mod:`graphslam.scenarios.transit` and :mod:`graphslam.scenarios.blake_plateau`
 hold: the sound speed along the seed's transit as a section (along-track
 distance against depth) with the seabed and the four acoustic regions
 (seed Fig. 6), the profiles at two positions along it (seed Fig. 7), and a
@@ -19,14 +19,12 @@ from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
-
-from scenarios.transit import NAUTICAL_MILE_M, REGION_NAMES
+from graphslam.scenarios.transit import NAUTICAL_MILE_M, REGION_NAMES
 
 if TYPE_CHECKING:
+    from graphslam.scenarios.blake_plateau import BlakePlateauWorld
+    from graphslam.scenarios.transit import SabTransitWorld
     from matplotlib.axes import Axes
-
-    from scenarios.blake_plateau import BlakePlateauWorld
-    from scenarios.transit import SabTransitWorld
 
 __all__ = ["colormap", "plot_seabed", "plot_transit_profiles", "plot_transit_section"]
 

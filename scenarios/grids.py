@@ -10,7 +10,7 @@ row 0 is the southernmost) and interpolates it bilinearly in its own
 coordinates (degrees for geographic grids). A file that breaks the format
 raises ``ValueError`` naming the file, line and field. Map projections,
 sign conventions (elevation against depth) and what the values mean are
-left to the worlds that use it (:mod:`scenarios.blake_plateau`).
+left to the worlds that use it (:mod:`graphslam.scenarios.blake_plateau`).
 
 Examples
 --------

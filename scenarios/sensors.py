@@ -11,7 +11,7 @@ TRUE local profile at each ping, one detection row per resolved eigenray
 (multipath). ``metadata()`` lists every parameter for the log's
 ``sensors`` part. Assembling a whole mission, splitting the random streams
 between sensors and the truth part of the log are left to
-:mod:`scenarios.simulate`; the motion itself to :mod:`scenarios.trajectory`.
+:mod:`graphslam.scenarios.simulate`; the motion itself to :mod:`graphslam.scenarios.trajectory`.
 
 Approximations, deliberate: the sonar sits at the vehicle reference point
 (no lever arms); stop-and-hop (the vehicle does not move during a ping's
@@ -31,6 +31,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+from graphslam.scenarios.trajectory import Trajectory, wrap_heading, wrap_pi
+from graphslam.scenarios.world import World
 
 from graphslam.acoustics import SoundSpeedProfile, eigenrays_many, trace_to_range
 from graphslam.missionlog.records import (
@@ -43,8 +45,6 @@ from graphslam.missionlog.records import (
     PingTable,
     VelocimeterTable,
 )
-from scenarios.trajectory import Trajectory, wrap_heading, wrap_pi
-from scenarios.world import World
 
 logger = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """Assemble a complete simulated mission log from a world, a trajectory and sensor models.
 
-:func:`simulate_mission` runs every sensor model of :mod:`scenarios.sensors`
+:func:`simulate_mission` runs every sensor model of :mod:`graphslam.scenarios.sensors`
 over one true trajectory, each on its own random stream spawned from the
 given generator (so changing one sensor's settings never changes another's
 noise, and the same inputs and seed give the same log bit for bit), and
@@ -18,6 +18,15 @@ import logging
 from collections.abc import Mapping
 
 import numpy as np
+from graphslam.scenarios.sensors import (
+    DepthSensorModel,
+    FlsModel,
+    InsModel,
+    NavFixModel,
+    VelocimeterModel,
+)
+from graphslam.scenarios.trajectory import Trajectory
+from graphslam.scenarios.world import World
 
 from graphslam.missionlog.records import (
     CastNodeTable,
@@ -27,15 +36,6 @@ from graphslam.missionlog.records import (
     TrackTruth,
     Truth,
 )
-from scenarios.sensors import (
-    DepthSensorModel,
-    FlsModel,
-    InsModel,
-    NavFixModel,
-    VelocimeterModel,
-)
-from scenarios.trajectory import Trajectory
-from scenarios.world import World
 
 logger = logging.getLogger(__name__)
 

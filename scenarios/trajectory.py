@@ -13,8 +13,8 @@ builders (:func:`straight`, :func:`constant_turn`, :func:`lawnmower`,
 optional smooth depth changes. Against the continuous-time arc a 1 Hz
 trapezoidal turn is off by centimetres, which is irrelevant because the
 sampled record *is* the truth. Sensors, worlds and the mission log are left
-to :mod:`scenarios.sensors`, :mod:`scenarios.world` and
-:mod:`scenarios.simulate`; no currents, sideslip, pitch or roll dynamics are
+to :mod:`graphslam.scenarios.sensors`, :mod:`graphslam.scenarios.world` and
+:mod:`graphslam.scenarios.simulate`; no currents, sideslip, pitch or roll dynamics are
 modelled (the vehicle moves along its heading).
 
 Examples

@@ -4,14 +4,14 @@ The seed (§3.3, Fig. 6) runs a platform from deep water over the Blake
 Plateau onto the South Carolina shelf through four acoustic regions, each
 with its own group of historical casts. :class:`SabTransitWorld` is that
 truth: a smooth along-track seabed with seeded roughness, a sound speed
-field blended from the region archetypes of :mod:`scenarios.regions` by
+field blended from the region archetypes of :mod:`graphslam.scenarios.regions` by
 TEOS-10 with seeded mesoscale, internal-wave and Gulf Stream intrusion
 perturbations, seeded bottom contacts near the track, and historical casts
 that carry their own, independent perturbations (so they are never the
 truth). All randomness is drawn in :meth:`SabTransitWorld.build`; every
 query afterwards is deterministic. Trajectories, sensors and the mission
-log are left to :mod:`scenarios.trajectory`, :mod:`scenarios.sensors` and
-:mod:`scenarios.simulate`, figures to :mod:`scenarios.figures`.
+log are left to :mod:`graphslam.scenarios.trajectory`, :mod:`graphslam.scenarios.sensors` and
+:mod:`graphslam.scenarios.simulate`, figures to :mod:`graphslam.scenarios.figures`.
 
 Frame and mapping
 -----------------
@@ -58,11 +58,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from graphslam.scenarios.regions import REGIONS
+from graphslam.scenarios.world import Contacts, HistoricalCast, World
 from scipy.optimize import brentq
 
 from graphslam.acoustics.ssp import SoundSpeedProfile, sound_speed_teos10
-from scenarios.regions import REGIONS
-from scenarios.world import Contacts, HistoricalCast, World
 
 __all__ = [
     "EARTH_RADIUS_M",

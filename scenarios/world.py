@@ -6,8 +6,8 @@ historical casts an estimator may use as prior knowledge (they are not the
 truth). Worlds draw all their randomness when they are built, from the
 ``numpy.random.Generator`` they are given, so every query afterwards is
 deterministic. Trajectories, sensors and the mission log are elsewhere
-(:mod:`scenarios.trajectory`, :mod:`scenarios.sensors`,
-:mod:`scenarios.simulate`); :class:`UniformWorld` is the simplest world, for
+(:mod:`graphslam.scenarios.trajectory`, :mod:`graphslam.scenarios.sensors`,
+:mod:`graphslam.scenarios.simulate`); :class:`UniformWorld` is the simplest world, for
 tests and toy studies.
 """
 

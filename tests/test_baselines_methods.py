@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from graphslam.scenarios.config import PRESET_DIR, parse_scenario
 from numpy.testing import assert_allclose
 from test_graph import TOML as GRAPH_TOML
 
@@ -31,7 +32,6 @@ from graphslam.baselines.fastslam import (
     proposal_update,
 )
 from graphslam.baselines.imm import Imm, ImmConfig, mixing_probabilities
-from scenarios.config import PRESET_DIR, parse_scenario
 
 NO_FAN = "[sensors.fls]\nfan_n_bearings = 0\nfan_n_ranges = 0\n"
 

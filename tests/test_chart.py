@@ -5,16 +5,16 @@ import dataclasses
 import numpy as np
 import pytest
 import xarray as xr
+from graphslam.scenarios.sensors import FlsModel, InsModel
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.trajectory import straight
+from graphslam.scenarios.world import UniformWorld
 from numpy.testing import assert_allclose, assert_array_equal
 
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.backend import chart, s44
 from graphslam.backend.metrics import truth_estimate
 from graphslam.missionlog import FanTable
-from scenarios.sensors import FlsModel, InsModel
-from scenarios.simulate import simulate_mission
-from scenarios.trajectory import straight
-from scenarios.world import UniformWorld
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
@@ -328,7 +328,7 @@ def test_seed_scenario_errors_agree_with_the_propagated_sigma():
     optimistic for rays grazing the surface) and at least 95 % within the
     conservative 2.45 √λ_max horizontally.
     """
-    from scenarios.config import load_scenario
+    from graphslam.scenarios.config import load_scenario
 
     log = load_scenario("seed-4.1-nav-correction").simulate()
     s = chart.soundings(log.without_truth(), truth_estimate(log))

@@ -5,11 +5,8 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 import pytest
-from gtsam.utils.numerical_derivative import numericalDerivative11
-from numpy.testing import assert_allclose
-
-from factors import linear
-from factors.acoustic import (
+from graphslam.factors import linear
+from graphslam.factors.acoustic import (
     FactorStats,
     FlsArrival,
     SspModel,
@@ -17,7 +14,10 @@ from factors.acoustic import (
     acoustic_factor,
     velocimeter_factor,
 )
-from factors.keys import A, B, L, X
+from graphslam.factors.keys import A, B, L, X
+from gtsam.utils.numerical_derivative import numericalDerivative11
+from numpy.testing import assert_allclose
+
 from graphslam.acoustics import SoundSpeedProfile, build_eof_basis
 
 SUMMER = SoundSpeedProfile(
@@ -297,8 +297,9 @@ def test_odometry_noise_grows_over_an_ins_gap():
     """Across a gap in the INS data the builder widens the odometry noise with the gap."""
     from dataclasses import replace
 
+    from graphslam.scenarios.config import load_scenario
+
     from graphslam.backend.graph import GraphBuilder, SmootherConfig
-    from scenarios.config import load_scenario
 
     log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
     t = log.ins.time_s
@@ -325,7 +326,8 @@ def test_odometry_noise_grows_over_an_ins_gap():
 
 def test_scalar_wrap_is_wrap_angle():
     """The acoustic factor's scalar bearing wrap is measurement.wrap_angle exactly."""
-    from factors.acoustic import _wrap
+    from graphslam.factors.acoustic import _wrap
+
     from graphslam.acoustics.measurement import wrap_angle
 
     angles = np.r_[np.random.default_rng(3).uniform(-20, 20, 2000), np.pi, -np.pi, 0.0, 3 * np.pi]
@@ -338,7 +340,7 @@ def _block_case():
     EOF and fixed models, robust (one an outlier past the Huber corner), a full noise
     covariance, a shadow zone (inactive) and a contact below the modelled column (the
     term's own path)."""
-    from factors.acoustic import acoustic_term
+    from graphslam.factors.acoustic import acoustic_term
 
     fixed = SspModel.fixed(SUMMER)
     shadow_ssp = SoundSpeedProfile(depth_m=[0.0, 30.0, 60.0], speed_mps=[1500.0, 1540.0, 1500.0])
@@ -381,7 +383,7 @@ def _block_case():
 def test_acoustic_block_is_its_factors_evaluated_together():
     """Error and linearization of the block equal those of the terms' GTSAM factors,
     whitening, Huber reweighting, inactive and fallback rows included."""
-    from factors.acoustic import AcousticBlock
+    from graphslam.factors.acoustic import AcousticBlock
 
     terms, values = _block_case()
     graph = gtsam.NonlinearFactorGraph()
@@ -415,7 +417,7 @@ def test_acoustic_block_is_its_factors_evaluated_together():
 
 
 def test_acoustic_block_primes_the_terms_with_its_evaluation():
-    from factors.acoustic import AcousticBlock, acoustic_term
+    from graphslam.factors.acoustic import AcousticBlock, acoustic_term
 
     stats = FactorStats()
     terms = [acoustic_term(0, j, _arrival(), MODEL, stats=stats) for j in range(3)]
@@ -435,7 +437,7 @@ def test_acoustic_block_primes_the_terms_with_its_evaluation():
 
 
 def test_acoustic_block_raises_what_its_factor_raises():
-    from factors.acoustic import AcousticBlock, acoustic_term
+    from graphslam.factors.acoustic import AcousticBlock, acoustic_term
 
     term = acoustic_term(0, 0, _arrival(), MODEL)
     values = _values(**{str(X(0)): SONAR, str(L(0)): SONAR, str(A(0)): COEFF})  # zero range

@@ -4,6 +4,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+from graphslam.scenarios.sensors import FlsModel, NavFixModel
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.trajectory import straight
+from graphslam.scenarios.world import HistoricalCast, UniformWorld
 from numpy.testing import assert_allclose
 from scipy.stats import chi2
 
@@ -17,10 +21,6 @@ from graphslam.backend.metrics import (
     nees,
     truth_estimate,
 )
-from scenarios.sensors import FlsModel, NavFixModel
-from scenarios.simulate import simulate_mission
-from scenarios.trajectory import straight
-from scenarios.world import HistoricalCast, UniformWorld
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

@@ -12,10 +12,11 @@ import logging
 import gtsam
 import numpy as np
 import pytest
+from graphslam.factors import linear
+from graphslam.factors.keys import B, L, X
+from graphslam.scenarios.world import HistoricalCast
 from test_journal import SUMMER, WINTER, mission
 
-from factors import linear
-from factors.keys import B, L, X
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.graph import (
     WEAK_PRIOR_SIGMA,
@@ -28,7 +29,6 @@ from graphslam.backend.graph import (
     smooth_online,
 )
 from graphslam.missionlog import DepthTable
-from scenarios.world import HistoricalCast
 
 
 def _plain_isam2(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2:

@@ -2,13 +2,10 @@
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
-from test_factors import MODEL, SUMMER, _check_jacobians, _values
-
-from factors import linear
-from factors.acoustic import FactorStats, SspModel
-from factors.keys import A, S, X
-from factors.seabed import (
+from graphslam.factors import linear
+from graphslam.factors.acoustic import FactorStats, SspModel
+from graphslam.factors.keys import A, S, X
+from graphslam.factors.seabed import (
     FanReturns,
     _huber_rows,
     fit_plane,
@@ -17,6 +14,9 @@ from factors.seabed import (
     seabed_points,
     seabed_sigmas,
 )
+from numpy.testing import assert_allclose
+from test_factors import MODEL, SUMMER, _check_jacobians, _values
+
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.acoustics.measurement import predict_fls
 from graphslam.acoustics.raytrace import invert

@@ -4,11 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
-from scipy.stats import chi2
-
-from graphslam.acoustics import SoundSpeedProfile, eigenrays
-from scenarios.sensors import (
+from graphslam.scenarios.sensors import (
     FALSE_ALARM_BRANCH,
     DepthSensorModel,
     FlsModel,
@@ -16,8 +12,12 @@ from scenarios.sensors import (
     NavFixModel,
     VelocimeterModel,
 )
-from scenarios.trajectory import straight, wrap_pi
-from scenarios.world import Contacts, UniformWorld
+from graphslam.scenarios.trajectory import straight, wrap_pi
+from graphslam.scenarios.world import Contacts, UniformWorld
+from numpy.testing import assert_allclose
+from scipy.stats import chi2
+
+from graphslam.acoustics import SoundSpeedProfile, eigenrays
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

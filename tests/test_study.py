@@ -14,6 +14,7 @@ import tomllib
 import numpy as np
 import pytest
 import xarray as xr
+from graphslam.scenarios.config import PRESET_DIR
 
 from graphslam.cli import main
 from graphslam.studies import study
@@ -27,7 +28,6 @@ from graphslam.studies.study import (
     summary_table,
     toml_dumps,
 )
-from scenarios.config import PRESET_DIR
 
 TINY = """
 [study]

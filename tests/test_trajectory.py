@@ -2,9 +2,7 @@
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
-
-from scenarios.trajectory import (
+from graphslam.scenarios.trajectory import (
     Trajectory,
     constant_turn,
     lawnmower,
@@ -13,6 +11,7 @@ from scenarios.trajectory import (
     wrap_heading,
     wrap_pi,
 )
+from numpy.testing import assert_allclose
 
 RATE = np.radians(2.0)
 SPEED = 2.5

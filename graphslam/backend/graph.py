@@ -32,28 +32,6 @@ from dataclasses import asdict, dataclass, field, replace
 import gtsam
 import numpy as np
 
-from factors import linear
-from factors.acoustic import (
-    AcousticBlock,
-    AcousticEvaluation,
-    AcousticTerm,
-    FactorStats,
-    FlsArrival,
-    SspModel,
-    acoustic_error,
-    acoustic_term,
-    representation_covariance,
-    velocimeter_factor,
-)
-from factors.keys import A, B, L, S, X
-from factors.seabed import (
-    FanReturns,
-    fit_plane,
-    on_seabed_factor,
-    seabed_factor,
-    seabed_points,
-    seabed_sigmas,
-)
 from graphslam.acoustics import EOFBasis, build_eof_basis
 from graphslam.acoustics.measurement import predict_fls, wrap_angle
 from graphslam.acoustics.raytrace import invert
@@ -67,6 +45,28 @@ from graphslam.backend.journal import (
     ping_record,
 )
 from graphslam.backend.screening import runtime_faults, screen
+from graphslam.factors import linear
+from graphslam.factors.acoustic import (
+    AcousticBlock,
+    AcousticEvaluation,
+    AcousticTerm,
+    FactorStats,
+    FlsArrival,
+    SspModel,
+    acoustic_error,
+    acoustic_term,
+    representation_covariance,
+    velocimeter_factor,
+)
+from graphslam.factors.keys import A, B, L, S, X
+from graphslam.factors.seabed import (
+    FanReturns,
+    fit_plane,
+    on_seabed_factor,
+    seabed_factor,
+    seabed_points,
+    seabed_sigmas,
+)
 from graphslam.missionlog import MissionLog
 
 log_ = logging.getLogger(__name__)
@@ -139,7 +139,7 @@ class SmootherConfig:
         iSAM2 relinearizes a variable when a component of its update exceeds
         this: one number for every component of every variable (GTSAM's own
         form), or per variable kind, ``(("x", 0.2), ...)`` by the key letters
-        of :mod:`factors.keys` in their units (seabed slopes: the depth
+        of :mod:`graphslam.factors.keys` in their units (seabed slopes: the depth
         threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`: 1 m
         for positions, 0.5 m for contacts]. The uniform 0.01 of earlier
         versions relinearized nearly every acoustic factor at every ping;
@@ -194,7 +194,7 @@ class SmootherConfig:
         seabed estimate [10.0]. None: contacts anywhere
         in the water column, placed by inversion alone.
     seabed : bool
-        Add the seabed factors (:mod:`factors.seabed`): each ping's FLS
+        Add the seabed factors (:mod:`graphslam.factors.seabed`): each ping's FLS
         bottom returns must lie on the local seabed plane, estimated per
         patch [True]. They make the SSP observable from the bottom itself
         (a wrong profile bends the inverted seabed).
@@ -1380,7 +1380,7 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     linearization, a damped sparse solve (COLAMD ordering computed once)
     and one error evaluation per trial step (:func:`_levenberg_marquardt`).
     The acoustic factors, nearly all of the problem, are evaluated together
-    by an :class:`~factors.acoustic.AcousticBlock` (compiled code over all
+    by an :class:`~graphslam.factors.acoustic.AcousticBlock` (compiled code over all
     CPUs, each eigenray continued from the previous iterate's) instead of
     one Python callback per factor; the other factors are GTSAM's. At most
     ``config.batch_iterations`` linearizations. Initial values come from a

@@ -663,8 +663,8 @@ def runtime_faults(builder, result) -> dict:
         :meth:`FaultReport.as_dict` of the combined report (the builder's
         report is not changed).
     """
-    from factors.acoustic import FlsArrival, acoustic_error
-    from factors.keys import A, L, X
+    from graphslam.factors.acoustic import FlsArrival, acoustic_error
+    from graphslam.factors.keys import A, L, X
 
     report = copy.deepcopy(builder.faults)
     log, cfg = builder.log, builder.config

@@ -11,7 +11,7 @@ prior. Updates, in time order: every INS sample (v_meas = v + β), then at
 each ping the depth sensor, the velocimeter (c(z; a) at the array), a NAV
 fix (which resets β, as in the seed), and every FLS detection through the
 same ray-traced prediction and Jacobians as the smoother's acoustic factor
-(:func:`factors.acoustic.acoustic_error`). Covariance updates use the Joseph
+(:func:`graphslam.factors.acoustic.acoustic_error`). Covariance updates use the Joseph
 form; the NIS of every sonar update is reported. A contact enters the state
 when first seen, at its inversion through the current SSP, with the
 first-order covariance of that inversion (cross-covariances with the
@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from factors.acoustic import acoustic_error, representation_covariance, velocimeter_error
 from graphslam.acoustics.measurement import predict_fls, wrap_angle
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
@@ -51,6 +50,7 @@ from graphslam.baselines.common import (
     ssp_model,
     ssp_products,
 )
+from graphslam.factors.acoustic import acoustic_error, representation_covariance, velocimeter_error
 from graphslam.missionlog import MissionLog
 
 POS, VEL, BIAS = slice(0, 3), slice(3, 6), slice(6, 8)

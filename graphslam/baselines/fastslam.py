@@ -6,7 +6,7 @@ contact it has mapped. Per ping:
 
 1. motion: β random-walks (sampled); the position moves by the logged INS
    displacement corrected by β, plus the odometry noise of
-   :func:`factors.linear.odometry_sigmas` (FastSLAM 1.0), or — with
+   :func:`graphslam.factors.linear.odometry_sigmas` (FastSLAM 1.0), or — with
    ``proposal="fastslam2"`` — the position is sampled from the motion
    prior conditioned on the ping's detections of known contacts (the
    FastSLAM 2.0 proposal, linearized at the predicted pose);
@@ -53,7 +53,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from factors.linear import odometry_sigmas
 from graphslam.acoustics.measurement import predict_fls, wrap_angle
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
@@ -72,6 +71,7 @@ from graphslam.baselines.common import (
     ssp_model,
     ssp_products,
 )
+from graphslam.factors.linear import odometry_sigmas
 from graphslam.missionlog import MissionLog
 
 PROPOSALS = ("fastslam1", "fastslam2")

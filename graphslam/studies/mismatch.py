@@ -6,10 +6,10 @@ back into bottom points with an outdated profile, as a sonar does when its
 cast is from somewhere else. The seed traces the 120 nmi returns with the
 0 nmi profile and finds the bottom one mile ahead at 381 m instead of
 210 m; this study repeats the experiment with the region archetypes of
-:mod:`scenarios.regions` (true: R3 shelf break; outdated: R1 offshore) over a
+:mod:`graphslam.scenarios.regions` (true: R3 shelf break; outdated: R1 offshore) over a
 plane slope, and reports what those profiles give, whatever it is. It only
 orchestrates: ray tracing, eigenrays and inversion are
-:mod:`graphslam.acoustics`, the profiles :mod:`scenarios.regions`, figures
+:mod:`graphslam.acoustics`, the profiles :mod:`graphslam.scenarios.regions`, figures
 :mod:`graphslam.plots.rays`. Reflections are not modelled: a ray's first
 contact with the seabed is its return, and a ray that reaches the surface
 first gives none.
@@ -25,7 +25,7 @@ import numpy as np
 from graphslam.acoustics.eigenray import Eigenray, eigenrays
 from graphslam.acoustics.raytrace import invert, trace_to_range
 from graphslam.acoustics.ssp import SoundSpeedProfile
-from scenarios.regions import region
+from graphslam.scenarios.regions import region
 
 log = logging.getLogger(__name__)
 

@@ -192,7 +192,7 @@ def _merge(base: dict, override: Mapping, where: str) -> dict:
 
 def _scenario_text(name: str, override: Mapping, base_dir: Path, where: str) -> tuple[str, str]:
     """(label, TOML text with overrides) of a preset name or a scenario file."""
-    from scenarios.config import PRESET_DIR, load_scenario
+    from graphslam.scenarios.config import PRESET_DIR, load_scenario
 
     path = Path(name)
     if not path.is_absolute():
@@ -233,7 +233,7 @@ def scenario_with_overrides(name: str, overrides: Mapping | None = None, *, base
     >>> sc.trajectory_options["duration_s"]
     9.0
     """
-    from scenarios.config import parse_scenario
+    from graphslam.scenarios.config import parse_scenario
 
     base = Path(base_dir) if base_dir is not None else Path.cwd()
     label, text = _scenario_text(name, overrides or {}, base, f"scenario '{name}'")
@@ -371,7 +371,7 @@ def parse_study(text: str, *, source: str = "<string>", base_dir=None) -> StudyC
                 f"scenarios {list(scenario_names)}"
             )
     labels, texts = [], []
-    from scenarios.config import parse_scenario
+    from graphslam.scenarios.config import parse_scenario
 
     for name in scenario_names:
         w = f"{source}: [scenario_overrides.{name}]"
@@ -533,8 +533,8 @@ def execute_record(record: RunRecord) -> xr.Dataset:
         simulated raises: that is a bad study, not a bad run.
     """
     from graphslam.backend.metrics import metrics, truth_estimate
+    from graphslam.scenarios.config import parse_scenario
     from graphslam.studies.run import METHODS
-    from scenarios.config import parse_scenario
 
     attrs = {
         "scenario": record.scenario,
