@@ -29,7 +29,6 @@ import logging
 import time
 
 import numpy as np
-from graphslam.scenarios.config import PRESET_DIR, load_scenario, parse_scenario
 
 from graphslam.backend.graph import SmootherConfig, smooth_online
 from graphslam.backend.metrics import dead_reckoning_estimate
@@ -37,6 +36,7 @@ from graphslam.backend.s44 import tvu_m
 from graphslam.baselines.ekf import AbeEkf
 from graphslam.baselines.fastslam import FastSlam, FastSlamConfig
 from graphslam.baselines.imm import Imm
+from graphslam.scenarios.config import PRESET_DIR, load_scenario, parse_scenario
 
 NO_FAN = "[sensors.fls]\nfan_n_bearings = 0\nfan_n_ranges = 0\n"
 

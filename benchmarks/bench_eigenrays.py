@@ -22,10 +22,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from graphslam.scenarios.regions import region
 
 from graphslam.acoustics import eigenrays_many
 from graphslam.acoustics._fastray import eigenrays_table, warm_up
+from graphslam.scenarios.regions import region
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import reference_raytrace  # noqa: E402

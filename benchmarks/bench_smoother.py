@@ -34,14 +34,10 @@ import time
 from contextlib import contextmanager
 from unittest import mock
 
-import graphslam.factors.acoustic
 import gtsam
 import numpy as np
-from graphslam.factors.acoustic import AcousticBlock
-from graphslam.scenarios import sensors, trajectory
-from graphslam.scenarios.simulate import simulate_mission
-from graphslam.scenarios.world import UniformWorld
 
+import graphslam.factors.acoustic
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.acoustics._fastray import warm_up
 from graphslam.acoustics.measurement import predict_fls
@@ -55,6 +51,10 @@ from graphslam.backend.graph import (
     smooth_online,
     with_acoustic,
 )
+from graphslam.factors.acoustic import AcousticBlock
+from graphslam.scenarios import sensors, trajectory
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.world import UniformWorld
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

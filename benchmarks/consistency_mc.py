@@ -25,11 +25,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from graphslam.scenarios.config import load_scenario
 from joblib import Parallel, delayed
 
 from graphslam.backend.graph import SmootherConfig, smooth_online
 from graphslam.backend.metrics import anees_bounds, metrics, nees
+from graphslam.scenarios.config import load_scenario
 
 
 def one_run(scenario: str, seed: int, options: dict) -> dict:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+
 from graphslam.factors.keys import A, B, L, S, X
 
 _ZERO = {3: np.zeros(3), 2: np.zeros(2)}

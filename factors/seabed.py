@@ -35,12 +35,13 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from graphslam.factors.acoustic import FactorStats, LastPoint, SspModel
-from graphslam.factors.keys import A, L, S, X
 
 from graphslam.acoustics import _fastray
 from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.model import SspModel
 from graphslam.acoustics.ssp import PROFILE_FLOOR_M
+from graphslam.factors.acoustic import FactorStats, LastPoint
+from graphslam.factors.keys import A, L, S, X
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

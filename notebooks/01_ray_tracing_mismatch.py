@@ -26,11 +26,11 @@ import os
 
 import matplotlib.pyplot as plt
 import numpy as np
-from graphslam.scenarios.figures import plot_transit_profiles, plot_transit_section
-from graphslam.scenarios.transit import SabTransitWorld
 
 from graphslam.acoustics import SoundSpeedProfile, eigenrays
 from graphslam.plots.rays import plot_mismatch, plot_rays
+from graphslam.scenarios.figures import plot_transit_profiles, plot_transit_section
+from graphslam.scenarios.transit import SabTransitWorld
 from graphslam.studies.mismatch import MismatchConfig, run_mismatch
 
 # %% tags=["parameters"]

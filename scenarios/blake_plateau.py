@@ -39,6 +39,9 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from graphslam.acoustics.casts import Cast, read_cast
+from graphslam.acoustics.ssp import SoundSpeedProfile, sound_speed_teos10
 from graphslam.scenarios.grids import AsciiGrid, read_ascii_grid
 from graphslam.scenarios.transit import (
     EARTH_RADIUS_M,
@@ -48,9 +51,6 @@ from graphslam.scenarios.transit import (
     draw_wave_field,
 )
 from graphslam.scenarios.world import Contacts, HistoricalCast, World
-
-from graphslam.acoustics.casts import Cast, read_cast
-from graphslam.acoustics.ssp import SoundSpeedProfile, sound_speed_teos10
 
 __all__ = ["GROUP", "BlakePlateauConfig", "BlakePlateauWorld", "thin_cast"]
 

@@ -26,16 +26,16 @@ from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
+
+from graphslam.acoustics import SoundSpeedProfile
+from graphslam.missionlog import MissionLog
 from graphslam.scenarios import sensors, trajectory
 from graphslam.scenarios.blake_plateau import BlakePlateauConfig, BlakePlateauWorld
 from graphslam.scenarios.simulate import simulate_mission
 from graphslam.scenarios.transit import SabTransitConfig, SabTransitWorld
 from graphslam.scenarios.world import UniformWorld, World
+from graphslam.units import NAUTICAL_MILE_M
 
-from graphslam.acoustics import SoundSpeedProfile
-from graphslam.missionlog import MissionLog
-
-NAUTICAL_MILE_M = 1852.0
 PRESET_DIR = Path(__file__).with_name("presets")
 
 TRAJECTORIES: Mapping[str, Callable] = MappingProxyType(

@@ -19,12 +19,15 @@ from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
-from graphslam.scenarios.transit import NAUTICAL_MILE_M, REGION_NAMES
+
+from graphslam.scenarios.transit import REGION_NAMES
+from graphslam.units import NAUTICAL_MILE_M
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
     from graphslam.scenarios.blake_plateau import BlakePlateauWorld
     from graphslam.scenarios.transit import SabTransitWorld
-    from matplotlib.axes import Axes
 
 __all__ = ["colormap", "plot_seabed", "plot_transit_profiles", "plot_transit_section"]
 

@@ -31,8 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
-from graphslam.scenarios.trajectory import Trajectory, wrap_heading, wrap_pi
-from graphslam.scenarios.world import World
 
 from graphslam.acoustics import SoundSpeedProfile, eigenrays_many, trace_to_range
 from graphslam.missionlog.records import (
@@ -45,6 +43,9 @@ from graphslam.missionlog.records import (
     PingTable,
     VelocimeterTable,
 )
+from graphslam.scenarios.trajectory import Trajectory
+from graphslam.scenarios.world import World
+from graphslam.units import wrap_heading, wrap_pi
 
 logger = logging.getLogger(__name__)
 

@@ -18,15 +18,6 @@ import logging
 from collections.abc import Mapping
 
 import numpy as np
-from graphslam.scenarios.sensors import (
-    DepthSensorModel,
-    FlsModel,
-    InsModel,
-    NavFixModel,
-    VelocimeterModel,
-)
-from graphslam.scenarios.trajectory import Trajectory
-from graphslam.scenarios.world import World
 
 from graphslam.missionlog.records import (
     CastNodeTable,
@@ -36,6 +27,15 @@ from graphslam.missionlog.records import (
     TrackTruth,
     Truth,
 )
+from graphslam.scenarios.sensors import (
+    DepthSensorModel,
+    FlsModel,
+    InsModel,
+    NavFixModel,
+    VelocimeterModel,
+)
+from graphslam.scenarios.trajectory import Trajectory
+from graphslam.scenarios.world import World
 
 logger = logging.getLogger(__name__)
 

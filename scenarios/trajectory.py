@@ -35,22 +35,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from graphslam.units import wrap_heading, wrap_pi
+
 logger = logging.getLogger(__name__)
 
-TWO_PI = 2.0 * np.pi
 _TIME_TOL_S = 1e-9  # slack when checking that a requested time lies within the record
-
-
-def wrap_heading(angle_rad) -> np.ndarray:
-    """Angle(s) wrapped to [0, 2π) rad (headings)."""
-    a = np.mod(np.asarray(angle_rad, dtype=float), TWO_PI)
-    # mod of a tiny negative number rounds up to exactly 2π.
-    return np.where(a >= TWO_PI, 0.0, a)
-
-
-def wrap_pi(angle_rad) -> np.ndarray:
-    """Angle(s) wrapped to [-π, π) rad (bearings and angle differences)."""
-    return np.mod(np.asarray(angle_rad, dtype=float) + np.pi, TWO_PI) - np.pi
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

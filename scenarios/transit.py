@@ -58,11 +58,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from graphslam.scenarios.regions import REGIONS
-from graphslam.scenarios.world import Contacts, HistoricalCast, World
 from scipy.optimize import brentq
 
 from graphslam.acoustics.ssp import SoundSpeedProfile, sound_speed_teos10
+from graphslam.scenarios.regions import REGIONS
+from graphslam.scenarios.world import Contacts, HistoricalCast, World
+from graphslam.units import NAUTICAL_MILE_M
 
 __all__ = [
     "EARTH_RADIUS_M",
@@ -75,7 +76,6 @@ __all__ = [
     "draw_wave_field",
 ]
 
-NAUTICAL_MILE_M = 1852.0
 EARTH_RADIUS_M = 6_371_008.8  # IUGG mean radius, for the equirectangular projection
 SECONDS_PER_DAY = 86_400.0
 SECONDS_PER_HOUR = 3_600.0

@@ -12,10 +12,10 @@ SSP epochs of 100 pings: the water changes along the track).
 
 import numpy as np
 import pytest
-from graphslam.scenarios.config import load_scenario
 
 from graphslam.acoustics.raytrace import invert
 from graphslam.backend.graph import smooth_online
+from graphslam.scenarios.config import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from graphslam.scenarios.config import PRESET_DIR, parse_scenario
 from numpy.testing import assert_allclose, assert_array_equal
 
 from graphslam.backend.graph import SmootherConfig
@@ -24,6 +23,7 @@ from graphslam.baselines.contract import (
 from graphslam.baselines.ekf import AbeEkf, EkfConfig
 from graphslam.baselines.fastslam import FastSlam, FastSlamConfig
 from graphslam.baselines.imm import Imm, ImmConfig
+from graphslam.scenarios.config import PRESET_DIR, parse_scenario
 
 CASES = {
     "isam2": lambda: Smoother(SmootherConfig()),

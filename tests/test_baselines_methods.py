@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from graphslam.scenarios.config import PRESET_DIR, parse_scenario
 from numpy.testing import assert_allclose
 from test_graph import TOML as GRAPH_TOML
 
@@ -32,6 +31,7 @@ from graphslam.baselines.fastslam import (
     proposal_update,
 )
 from graphslam.baselines.imm import Imm, ImmConfig, mixing_probabilities
+from graphslam.scenarios.config import PRESET_DIR, parse_scenario
 
 NO_FAN = "[sensors.fls]\nfan_n_bearings = 0\nfan_n_ranges = 0\n"
 

@@ -8,12 +8,12 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from graphslam.scenarios.blake_plateau import GROUP, BlakePlateauWorld
-from graphslam.scenarios.figures import plot_seabed
-from graphslam.scenarios.grids import AsciiGrid, read_ascii_grid
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import eigenrays
+from graphslam.scenarios.blake_plateau import GROUP, BlakePlateauWorld
+from graphslam.scenarios.figures import plot_seabed
+from graphslam.scenarios.grids import AsciiGrid, read_ascii_grid
 
 DATA = Path(__file__).resolve().parents[1] / "scenarios" / "data"
 GRID = DATA / "crm_blake_plateau_29.4N_79.9W.asc"

@@ -5,16 +5,16 @@ import dataclasses
 import numpy as np
 import pytest
 import xarray as xr
-from graphslam.scenarios.sensors import FlsModel, InsModel
-from graphslam.scenarios.simulate import simulate_mission
-from graphslam.scenarios.trajectory import straight
-from graphslam.scenarios.world import UniformWorld
 from numpy.testing import assert_allclose, assert_array_equal
 
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.backend import chart, s44
 from graphslam.backend.metrics import truth_estimate
 from graphslam.missionlog import FanTable
+from graphslam.scenarios.sensors import FlsModel, InsModel
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.trajectory import straight
+from graphslam.scenarios.world import UniformWorld
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

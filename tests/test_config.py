@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from graphslam.scenarios.config import list_presets, load_scenario, parse_scenario
 from numpy.testing import assert_allclose
 
 from graphslam.cli import main
 from graphslam.missionlog import read_log, write_log
+from graphslam.scenarios.config import list_presets, load_scenario, parse_scenario
 
 NMI = 1852.0
 MINIMAL = """

@@ -5,12 +5,12 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 import pytest
-from graphslam.factors.keys import A
-from graphslam.scenarios.config import load_scenario
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import SoundSpeedProfile, build_eof_basis
 from graphslam.backend.graph import GraphBuilder, SmootherConfig, _eof_transfer, smooth_online
+from graphslam.factors.keys import A
+from graphslam.scenarios.config import load_scenario
 
 BOUNDARY_EAST_M = -222300.0  # halfway between the moved R3 and R4 casts
 

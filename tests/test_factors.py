@@ -5,20 +5,14 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 import pytest
-from graphslam.factors import linear
-from graphslam.factors.acoustic import (
-    FactorStats,
-    FlsArrival,
-    SspModel,
-    acoustic_error,
-    acoustic_factor,
-    velocimeter_factor,
-)
-from graphslam.factors.keys import A, B, L, X
 from gtsam.utils.numerical_derivative import numericalDerivative11
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import SoundSpeedProfile, build_eof_basis
+from graphslam.acoustics.model import FlsArrival, SspModel, acoustic_error
+from graphslam.factors import linear
+from graphslam.factors.acoustic import FactorStats, acoustic_factor, velocimeter_factor
+from graphslam.factors.keys import A, B, L, X
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
@@ -297,9 +291,8 @@ def test_odometry_noise_grows_over_an_ins_gap():
     """Across a gap in the INS data the builder widens the odometry noise with the gap."""
     from dataclasses import replace
 
-    from graphslam.scenarios.config import load_scenario
-
     from graphslam.backend.graph import GraphBuilder, SmootherConfig
+    from graphslam.scenarios.config import load_scenario
 
     log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
     t = log.ins.time_s
@@ -324,15 +317,13 @@ def test_odometry_noise_grows_over_an_ins_gap():
     assert 2.0 < ratio < 3.5
 
 
-def test_scalar_wrap_is_wrap_angle():
-    """The acoustic factor's scalar bearing wrap is measurement.wrap_angle exactly."""
-    from graphslam.factors.acoustic import _wrap
-
-    from graphslam.acoustics.measurement import wrap_angle
+def test_scalar_wrap_is_wrap_pi():
+    """The acoustic model's scalar bearing wrap is units.wrap_pi exactly."""
+    from graphslam.units import wrap_pi, wrap_pi_float
 
     angles = np.r_[np.random.default_rng(3).uniform(-20, 20, 2000), np.pi, -np.pi, 0.0, 3 * np.pi]
-    assert_allclose([_wrap(float(a)) for a in angles], wrap_angle(angles), rtol=0, atol=0)
-    assert _wrap(-np.pi) == np.pi  # (-π, π]
+    assert_allclose([wrap_pi_float(float(a)) for a in angles], wrap_pi(angles), rtol=0, atol=0)
+    assert wrap_pi_float(-np.pi) == np.pi  # (-π, π]
 
 
 def _block_case():

@@ -13,13 +13,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from graphslam.scenarios.config import load_scenario
 from numpy.testing import assert_array_equal
 
 from graphslam.backend.graph import SmootherConfig, smooth_online
 from graphslam.backend.metrics import dead_reckoning_estimate, metrics
 from graphslam.backend.screening import ScreeningConfig, screen
 from graphslam.missionlog import records
+from graphslam.scenarios.config import load_scenario
 
 N_PINGS = 20
 # The seabed factors (factors/seabed.py: several ray inversions per fan cell)

@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from graphslam.scenarios.config import PRESET_DIR, load_scenario, parse_scenario
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from graphslam.acoustics.casts import read_cast
 from graphslam.cli import main
 from graphslam.missionlog import MEASUREMENT_TABLES, MissionLog, read_log, records, write_log
+from graphslam.scenarios.config import PRESET_DIR, load_scenario, parse_scenario
 
 DATA = Path(__file__).parent / "data" / "casts"
 CAST_FILES = sorted(p.name for p in DATA.iterdir() if p.name != "README.md")

@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
-from graphslam.factors.keys import X
-from graphslam.scenarios.config import parse_scenario
 from numpy.testing import assert_allclose
 
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
+from graphslam.factors.keys import X
+from graphslam.scenarios.config import parse_scenario
 
 TOML = """
 [scenario]
@@ -208,10 +208,10 @@ def test_confirming_a_tentative_contact_among_others():
     """Two tentative contacts open; confirming the second removes it alone (the tentatives
     hold arrays: removal must go by identity, not ==)."""
     import gtsam
-    from graphslam.factors.acoustic import FlsArrival
-    from graphslam.scenarios.config import load_scenario
 
+    from graphslam.acoustics.model import FlsArrival
     from graphslam.backend.graph import NEW_CONTACT_ID, GraphBuilder
+    from graphslam.scenarios.config import load_scenario
 
     log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
     b = GraphBuilder(log, SmootherConfig(seabed=False, contact_init_delay_pings=0, confirm_hits=2))
@@ -246,8 +246,6 @@ def test_confirming_a_tentative_contact_among_others():
 def test_batch_with_the_acoustic_block_is_lm_on_the_whole_graph(log):
     """The acoustic factors evaluated as one block give the very LM run of the graph
     holding them as GTSAM factors: the same errors at every accepted step."""
-    from graphslam.factors.acoustic import AcousticBlock
-
     from graphslam.backend.graph import (
         GraphBuilder,
         _levenberg_marquardt,
@@ -255,6 +253,7 @@ def test_batch_with_the_acoustic_block_is_lm_on_the_whole_graph(log):
         build_batch,
         with_acoustic,
     )
+    from graphslam.factors.acoustic import AcousticBlock
 
     whole_graph, values, terms = build_batch(GraphBuilder(log.without_truth(), CONFIG))
     rest, values_rest, terms_rest = build_batch(

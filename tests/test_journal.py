@@ -17,10 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from graphslam.scenarios.sensors import FlsModel, NavFixModel
-from graphslam.scenarios.simulate import simulate_mission
-from graphslam.scenarios.trajectory import straight
-from graphslam.scenarios.world import HistoricalCast, UniformWorld
 
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.backend.graph import SmootherConfig, smooth_online
@@ -38,6 +34,10 @@ from graphslam.backend.journal import (
     split_frames,
 )
 from graphslam.missionlog import read_log, write_log
+from graphslam.scenarios.sensors import FlsModel, NavFixModel
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.trajectory import straight
+from graphslam.scenarios.world import HistoricalCast, UniformWorld
 
 ROOT = Path(__file__).resolve().parents[1]
 # Wall-clock and bookkeeping fields: not part of the estimate.

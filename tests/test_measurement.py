@@ -5,7 +5,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import SoundSpeedProfile, eigenrays
-from graphslam.acoustics.measurement import predict_fls, wrap_angle
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.units import wrap_pi as wrap_angle
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

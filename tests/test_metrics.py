@@ -4,10 +4,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from graphslam.scenarios.sensors import FlsModel, NavFixModel
-from graphslam.scenarios.simulate import simulate_mission
-from graphslam.scenarios.trajectory import straight
-from graphslam.scenarios.world import HistoricalCast, UniformWorld
 from numpy.testing import assert_allclose
 from scipy.stats import chi2
 
@@ -21,6 +17,10 @@ from graphslam.backend.metrics import (
     nees,
     truth_estimate,
 )
+from graphslam.scenarios.sensors import FlsModel, NavFixModel
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.trajectory import straight
+from graphslam.scenarios.world import HistoricalCast, UniformWorld
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

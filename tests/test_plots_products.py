@@ -9,13 +9,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from graphslam.scenarios.config import load_scenario  # noqa: E402
 from matplotlib.collections import PathCollection, QuadMesh  # noqa: E402
 from numpy.testing import assert_allclose, assert_array_equal  # noqa: E402
 
 from graphslam.backend import chart  # noqa: E402
 from graphslam.backend.metrics import dead_reckoning_estimate, truth_estimate  # noqa: E402
 from graphslam.plots import products  # noqa: E402
+from graphslam.scenarios.config import load_scenario  # noqa: E402
 
 PANELS = [("east", "position", 0), ("north", "position", 1), ("depth", "position", 2)]
 PANELS += [("bias-east", "bias", 0), ("bias-north", "bias", 1)]

@@ -12,9 +12,6 @@ import logging
 import gtsam
 import numpy as np
 import pytest
-from graphslam.factors import linear
-from graphslam.factors.keys import B, L, X
-from graphslam.scenarios.world import HistoricalCast
 from test_journal import SUMMER, WINTER, mission
 
 from graphslam.backend.dead_reckoning import dead_reckoning
@@ -28,7 +25,10 @@ from graphslam.backend.graph import (
     relinearization_thresholds,
     smooth_online,
 )
+from graphslam.factors import linear
+from graphslam.factors.keys import B, L, X
 from graphslam.missionlog import DepthTable
+from graphslam.scenarios.world import HistoricalCast
 
 
 def _plain_isam2(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2:

@@ -8,9 +8,10 @@ from pathlib import Path
 import gsw
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
+
 from graphslam.scenarios import regions
 from graphslam.scenarios.regions import REGIONS, region
-from numpy.testing import assert_allclose
 
 NAMES = ["R1-offshore", "R2-gulf-stream", "R3-shelf-break", "R4-mid-shelf"]
 

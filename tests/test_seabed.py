@@ -2,8 +2,15 @@
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
+from test_factors import MODEL, SUMMER, _check_jacobians, _values
+
+from graphslam.acoustics import SoundSpeedProfile
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.model import SspModel
+from graphslam.acoustics.raytrace import invert
 from graphslam.factors import linear
-from graphslam.factors.acoustic import FactorStats, SspModel
+from graphslam.factors.acoustic import FactorStats
 from graphslam.factors.keys import A, S, X
 from graphslam.factors.seabed import (
     FanReturns,
@@ -14,12 +21,6 @@ from graphslam.factors.seabed import (
     seabed_points,
     seabed_sigmas,
 )
-from numpy.testing import assert_allclose
-from test_factors import MODEL, SUMMER, _check_jacobians, _values
-
-from graphslam.acoustics import SoundSpeedProfile
-from graphslam.acoustics.measurement import predict_fls
-from graphslam.acoustics.raytrace import invert
 
 HEADING = np.radians(275.0)
 SONAR = np.array([100.0, -600.0, 47.3])  # between nodes: the depth derivative is one-sided at one

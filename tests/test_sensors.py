@@ -4,6 +4,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
+from scipy.stats import chi2
+
+from graphslam.acoustics import SoundSpeedProfile, eigenrays
 from graphslam.scenarios.sensors import (
     FALSE_ALARM_BRANCH,
     DepthSensorModel,
@@ -12,12 +16,9 @@ from graphslam.scenarios.sensors import (
     NavFixModel,
     VelocimeterModel,
 )
-from graphslam.scenarios.trajectory import straight, wrap_pi
+from graphslam.scenarios.trajectory import straight
 from graphslam.scenarios.world import Contacts, UniformWorld
-from numpy.testing import assert_allclose
-from scipy.stats import chi2
-
-from graphslam.acoustics import SoundSpeedProfile, eigenrays
+from graphslam.units import wrap_pi
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

@@ -5,14 +5,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from graphslam.scenarios.sensors import FlsModel, InsModel, NavFixModel
-from graphslam.scenarios.simulate import simulate_mission
-from graphslam.scenarios.trajectory import revisit_loop, straight
-from graphslam.scenarios.world import HistoricalCast, UniformWorld
 from numpy.testing import assert_allclose, assert_array_equal
 
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.missionlog import MEASUREMENT_TABLES, MissionLog
+from graphslam.scenarios.sensors import FlsModel, InsModel, NavFixModel
+from graphslam.scenarios.simulate import simulate_mission
+from graphslam.scenarios.trajectory import revisit_loop, straight
+from graphslam.scenarios.world import HistoricalCast, UniformWorld
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],

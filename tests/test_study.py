@@ -14,9 +14,9 @@ import tomllib
 import numpy as np
 import pytest
 import xarray as xr
-from graphslam.scenarios.config import PRESET_DIR
 
 from graphslam.cli import main
+from graphslam.scenarios.config import PRESET_DIR
 from graphslam.studies import study
 from graphslam.studies.study import (
     TIMING_VARIABLES,

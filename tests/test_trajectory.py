@@ -2,16 +2,16 @@
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
+
 from graphslam.scenarios.trajectory import (
     Trajectory,
     constant_turn,
     lawnmower,
     revisit_loop,
     straight,
-    wrap_heading,
-    wrap_pi,
 )
-from numpy.testing import assert_allclose
+from graphslam.units import wrap_heading, wrap_pi
 
 RATE = np.radians(2.0)
 SPEED = 2.5

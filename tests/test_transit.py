@@ -5,17 +5,17 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
+
+from graphslam.acoustics import eigenrays
 from graphslam.scenarios.figures import plot_transit_profiles, plot_transit_section
 from graphslam.scenarios.transit import (
-    NAUTICAL_MILE_M,
     REGION_NAMES,
     SabTransitConfig,
     SabTransitWorld,
     draw_wave_field,
 )
-from numpy.testing import assert_allclose
-
-from graphslam.acoustics import eigenrays
+from graphslam.units import NAUTICAL_MILE_M
 
 SEED = 20240801
 QUIET = {

@@ -44,6 +44,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
 
 from graphslam.acoustics.raytrace import (
     atanh_ratio,
@@ -202,7 +203,7 @@ class _Medium:
     c: np.ndarray
     h: np.ndarray  # layer thicknesses
     src: int  # index of the source node
-    weights: np.ndarray  # (n_aug, n_orig): c_aug = weights @ c_orig
+    weights: sparse.csr_array  # (n_aug, n_orig): c_aug = weights @ c_orig, 2 non-zeros a row
     cmax_down: np.ndarray  # max speed over nodes src..k (k >= src), else nan
     cmax_up: np.ndarray  # max speed over nodes k..src (k <= src), else nan
 
@@ -1058,7 +1059,7 @@ def _derivatives(med, tg, res, t_idx, theta, up, order):
     dp_dzs = -(sgn_s * p * c_s / s_s) / drdp
     dp_dzt = -(sgn_t * p * c_t / s_t) / drdp
     dp_dc = -(res["grad_range_aug"] @ W) / drdp[:, None]
-    dcs_dc = W[med.src]
+    dcs_dc = W[[med.src]].toarray()[0]  # c at the source against the node speeds, (n_orig,)
     k = -sgn_s / s_s
     de_dr = k * c_s * dp_dr
     de_dzs = k * (c_s * dp_dzs + p * g_src)

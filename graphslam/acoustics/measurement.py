@@ -30,12 +30,7 @@ import numpy as np
 from graphslam.acoustics import _fastray
 from graphslam.acoustics.eigenray import eigenrays_many
 from graphslam.acoustics.ssp import SoundSpeedProfile
-
-
-def wrap_angle(angle_rad):
-    """Wrap angles to (-π, π]."""
-    a = np.asarray(angle_rad, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+from graphslam.units import wrap_pi
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -209,7 +204,7 @@ def predict_fls(
 
     time_1 = take(table.travel_time_s)
     elev = take(table.launch_elevation_rad)
-    bearing = wrap_angle(np.arctan2(de, dn) - heading_rad)
+    bearing = wrap_pi(np.arctan2(de, dn) - heading_rad)
     bearing = np.where(ok, bearing, np.nan)
     dt_dr = take(table.d_time_d_range)
     dt_dzs = take(table.d_time_d_source_depth)

@@ -33,7 +33,13 @@ import gtsam
 import numpy as np
 
 from graphslam.acoustics import EOFBasis, build_eof_basis
-from graphslam.acoustics.measurement import predict_fls, wrap_angle
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.model import (
+    FlsArrival,
+    SspModel,
+    acoustic_error,
+    representation_covariance,
+)
 from graphslam.acoustics.raytrace import invert
 from graphslam.backend.dead_reckoning import VelocityIntegral, dead_reckoning
 from graphslam.backend.estimate import Estimate
@@ -51,11 +57,7 @@ from graphslam.factors.acoustic import (
     AcousticEvaluation,
     AcousticTerm,
     FactorStats,
-    FlsArrival,
-    SspModel,
-    acoustic_error,
     acoustic_term,
-    representation_covariance,
     velocimeter_factor,
 )
 from graphslam.factors.keys import A, B, L, S, X
@@ -68,6 +70,7 @@ from graphslam.factors.seabed import (
     seabed_sigmas,
 )
 from graphslam.missionlog import MissionLog
+from graphslam.units import wrap_pi
 
 log_ = logging.getLogger(__name__)
 
@@ -783,7 +786,7 @@ class GraphBuilder:
                     if not np.all(np.isfinite(h)):
                         continue
                     nu = h - meas
-                    nu[2] = wrap_angle(nu[2])
+                    nu[2] = wrap_pi(nu[2])
                     hl = pred.d_contact[i]
                     cov = r_cov + cfg.association_sigma_m**2 * hl @ hl.T
                     d2 = float(nu @ np.linalg.solve(cov, nu))

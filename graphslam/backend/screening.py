@@ -663,7 +663,7 @@ def runtime_faults(builder, result) -> dict:
         :meth:`FaultReport.as_dict` of the combined report (the builder's
         report is not changed).
     """
-    from graphslam.factors.acoustic import FlsArrival, acoustic_error
+    from graphslam.acoustics.model import FlsArrival, acoustic_error
     from graphslam.factors.keys import A, L, X
 
     report = copy.deepcopy(builder.faults)

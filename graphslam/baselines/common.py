@@ -11,7 +11,7 @@ algebra of a Kalman update (Joseph form, NIS, Gaussian log-likelihood),
 the tentative-contact bookkeeping for detections without track ids, and
 the SSP products of an :class:`~graphslam.backend.estimate.Estimate`.
 The acoustic prediction itself is
-:func:`graphslam.factors.acoustic.acoustic_error` /
+:func:`graphslam.acoustics.model.acoustic_error` /
 :func:`graphslam.acoustics.measurement.predict_fls` (one model for all
 estimators); estimating anything is the filters' business.
 """
@@ -24,10 +24,10 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from graphslam.acoustics.model import FlsArrival, SspModel
 from graphslam.acoustics.raytrace import invert
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.graph import SmootherConfig, build_ssp_model
-from graphslam.factors.acoustic import FlsArrival, SspModel
 from graphslam.missionlog import MissionLog
 
 CHI2_3_99 = 11.344866730144373  # chi2(3) 99 % quantile: the association gate
@@ -305,7 +305,7 @@ def representation_cov(model: SspModel, d_speed) -> np.ndarray:
     ``d_speed`` (M, 3, n) from :func:`~graphslam.acoustics.measurement.predict_fls`
     on the basis grid, or one node longer when the profile was extended
     below its last node (that node repeats the last one, as in
-    :func:`graphslam.factors.acoustic.representation_covariance`). Zeros without a basis.
+    :func:`graphslam.acoustics.model.representation_covariance`). Zeros without a basis.
     """
     j = np.asarray(d_speed, dtype=float)
     if model.basis is None:

@@ -11,7 +11,7 @@ prior. Updates, in time order: every INS sample (v_meas = v + β), then at
 each ping the depth sensor, the velocimeter (c(z; a) at the array), a NAV
 fix (which resets β, as in the seed), and every FLS detection through the
 same ray-traced prediction and Jacobians as the smoother's acoustic factor
-(:func:`graphslam.factors.acoustic.acoustic_error`). Covariance updates use the Joseph
+(:func:`graphslam.acoustics.model.acoustic_error`). Covariance updates use the Joseph
 form; the NIS of every sonar update is reported. A contact enters the state
 when first seen, at its inversion through the current SSP, with the
 first-order covariance of that inversion (cross-covariances with the
@@ -31,7 +31,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graphslam.acoustics.measurement import predict_fls, wrap_angle
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.model import (
+    acoustic_error,
+    representation_covariance,
+    velocimeter_error,
+)
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
     CHI2_3_99,
@@ -50,8 +55,8 @@ from graphslam.baselines.common import (
     ssp_model,
     ssp_products,
 )
-from graphslam.factors.acoustic import acoustic_error, representation_covariance, velocimeter_error
 from graphslam.missionlog import MissionLog
+from graphslam.units import wrap_pi
 
 POS, VEL, BIAS = slice(0, 3), slice(3, 6), slice(6, 8)
 N_PLATFORM = 8
@@ -479,7 +484,7 @@ class AbeModel:
             if not np.all(np.isfinite(h)):
                 continue
             nu = meas - h
-            nu[2] = wrap_angle(nu[2])
+            nu[2] = wrap_pi(nu[2])
             H = np.zeros((3, state.x.size))
             H[:, POS] = pred.d_sonar[i]
             H[:, state.contact_slice(cid)] = pred.d_contact[i]

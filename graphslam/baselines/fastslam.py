@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graphslam.acoustics.measurement import predict_fls, wrap_angle
+from graphslam.acoustics.measurement import predict_fls
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
     CHI2_3_99,
@@ -73,6 +73,7 @@ from graphslam.baselines.common import (
 )
 from graphslam.factors.linear import odometry_sigmas
 from graphslam.missionlog import MissionLog
+from graphslam.units import wrap_pi
 
 PROPOSALS = ("fastslam1", "fastslam2")
 
@@ -326,7 +327,7 @@ class FastSlam:
         )
         meas = np.array([arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad])
         nu = meas[None, :] - pred.measurement()
-        nu[:, 2] = wrap_angle(nu[:, 2])
+        nu[:, 2] = wrap_pi(nu[:, 2])
         ok = np.all(np.isfinite(nu), axis=1)
         R = measurement_cov(arrival, self._noise.sigma_heading_rad)
         hz = pred.d_sonar[:, :, 2]

@@ -18,13 +18,13 @@ import numpy as np
 
 from graphslam.acoustics.raytrace import ray_path
 from graphslam.acoustics.ssp import SoundSpeedProfile
+from graphslam.units import NAUTICAL_MILE_M
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
     from graphslam.studies.mismatch import MismatchResult
 
-_NMI_M = 1852.0
 
 
 def plot_profiles(
@@ -143,7 +143,7 @@ def plot_mismatch(result: MismatchResult, axes=None):
     r_end = max(float(np.max(finite_r, initial=0.0)), result.target_range_m) * 1.05
     seabed_r = np.array([0.0, r_end])
     seabed_z = cfg.bottom_depth_m(seabed_r)
-    nmi = result.target_range_m / _NMI_M
+    nmi = result.target_range_m / NAUTICAL_MILE_M
     where = f"{nmi:g} nmi" if np.isclose(nmi, round(nmi)) else f"{result.target_range_m:.0f} m"
 
     # (a) truth

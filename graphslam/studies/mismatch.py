@@ -26,10 +26,10 @@ from graphslam.acoustics.eigenray import Eigenray, eigenrays
 from graphslam.acoustics.raytrace import invert, trace_to_range
 from graphslam.acoustics.ssp import SoundSpeedProfile
 from graphslam.scenarios.regions import region
+from graphslam.units import NAUTICAL_MILE_M
 
 log = logging.getLogger(__name__)
 
-NAUTICAL_MILE_M = 1852.0
 
 # Depth of the last node of the default true profile (m): the R3 archetype
 # ends at 200 m, above the seabed under the sonar (234 m), so it is continued
