@@ -7,9 +7,11 @@ were cross-checked with awk / plain numpy on the raw text.
 
 from __future__ import annotations
 
+import codecs
 import logging
 import os
 import re
+import tracemalloc
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +35,7 @@ DATA = Path(__file__).parent / "data" / "casts"
 
 XCTD = "C3_00011.EDF"
 XBT = "T5_00004.EDF"
+XSV = "S2_synthetic.EDF"  # made by tests/data/casts/make_xsv_edf.py, not a recording
 ASVP = "20120321_224205.asvp"
 CARIS = "caris_test.svp"
 CNV = "SBE19Plus_CTP_2013_066_200153.cnv"
@@ -111,7 +114,28 @@ EXPECTED = [
         time="2023-01-17T21:54:24",
         latitude_deg=33 + 30.75146 / 60,
         longitude_deg=-(118 + 47.86035 / 60),
-        note_words=("salinity assumed: 35 PSU", "203 rows: temperature", "lines 1068-1270"),
+        note_words=(
+            "salinity assumed: 33 PSU",
+            "from the MK21 header ('Salinity          :  33.00 ppt', line 27)",
+            "203 rows: temperature",
+            "lines 1068-1270",
+        ),
+    ),
+    # 1226 rows (lines 34-1259); the probe writes 0.00 m/s at line 487 (a
+    # dropout) and after the wire breaks (lines 1235-1259): 1200 left.
+    Expected(
+        file=XSV,
+        instrument="Sippican XSV-02",
+        n_nodes=1200,
+        dropped_rows=26,
+        depth_range_m=(0.0, 649.49),
+        speed_range_mps=None,  # tested against the column in test_xsv_keeps_its_sound_velocity
+        first={"depth_m": 0.0, "speed_mps": 1505.56},  # line 34
+        last={"depth_m": 649.49, "speed_mps": 1489.03},  # line 1234
+        time="2023-01-17T22:31:05",
+        latitude_deg=33 + 30.8 / 60,
+        longitude_deg=-(118 + 47.9 / 60),
+        note_words=("measured by the probe (XSV-02)", "26 rows: sound speed", "lines 487, 1235"),
     ),
     Expected(
         file=ASVP,
@@ -350,24 +374,89 @@ def test_xctd_sound_velocity_agrees_with_teos10() -> None:
     assert f"differs from the profile by {rms:.2f} m/s RMS" in " ".join(cast.notes)
 
 
-def test_xbt_speed_is_teos10_with_the_assumed_salinity() -> None:
-    """With the salinity the MK21 used (33 ppt, header) TEOS-10 reproduces its column."""
+def _rms(a, b) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
+
+
+def test_xbt_uses_the_salinity_in_its_header() -> None:
+    """The T-5's header salinity (33.00 ppt, line 27) reproduces the MK21's own column.
+
+    The MK21 computed its sound velocity column with the salinity entered
+    there; TEOS-10 with it is within 0.03 m/s RMS (0.08 m/s at worst) of that
+    column, the 35 PSU assumed before was 2.44 m/s RMS off.
+    """
     raw = np.loadtxt(DATA / XBT, skiprows=37, encoding="latin-1")  # lines 38-1270
     kept = raw[:1030]  # before the wire break
-    [cast33] = read_cast(DATA / XBT, assumed_salinity_psu=33.0)
-    assert_allclose(cast33.temperature_c, kept[:, 3], **EXACT)
-    assert_allclose(cast33.profile.speed_mps, kept[:, 4], rtol=0.0, atol=0.1)
-    rms = np.sqrt(np.mean((cast33.profile.speed_mps - kept[:, 4]) ** 2))
-    assert rms < 0.05
-    # Default 35 PSU: recorded as an assumption; dc/dS is about 1.2 m/s per PSU.
-    [cast35] = read_edf(DATA / XBT)
-    assert cast35.salinity_psu is None
-    assert any("salinity assumed: 35 PSU" in n for n in cast35.notes)
-    assert any("salinity assumed: 33 PSU" in n for n in cast33.notes)
+    [cast] = read_cast(DATA / XBT)
+    assert cast.salinity_psu is None  # assumed, not measured
+    assert_allclose(cast.temperature_c, kept[:, 3], **EXACT)
+    assert _rms(cast.profile.speed_mps, kept[:, 4]) < 0.05
+    assert_allclose(cast.profile.speed_mps, kept[:, 4], rtol=0.0, atol=0.1)
+    [given] = read_cast(DATA / XBT, assumed_salinity_psu=33.0)
+    assert_allclose(given.profile.speed_mps, cast.profile.speed_mps, **EXACT)
+    assert any("from the caller" in n for n in given.notes)
+    # The caller's salinity overrides the header's, and the note says so.
+    [cast35] = read_edf(DATA / XBT, assumed_salinity_psu=35.0)
+    note = " | ".join(cast35.notes)
+    assert "salinity assumed: 35 PSU" in note
+    assert "not the 33 of the MK21 header" in note
+    assert "differs from the profile by 2.44 m/s RMS" in note
+    assert_allclose(_rms(cast35.profile.speed_mps, kept[:, 4]), 2.44, rtol=0.0, atol=0.01)
+    # dc/dS is about 1.2 m/s per PSU (Medwin 1975: 1.34 - 0.010 T).
     medwin = _medwin_1975(cast35.temperature_c, 35.0, cast35.profile.depth_m)
     assert_allclose(cast35.profile.speed_mps, medwin, rtol=0.0, atol=0.5)
-    shift = cast35.profile.speed_mps - cast33.profile.speed_mps
+    shift = cast35.profile.speed_mps - cast.profile.speed_mps
     assert_allclose(shift.mean(), 2.4, rtol=0.0, atol=0.2)
+
+
+@pytest.mark.parametrize(
+    ("header_line", "salinity", "source"),
+    [
+        ("// Sound velocity derived with assumed salinity: 33.00 ppt", 33.0, "line 27"),
+        ("Salinity          :  31.50 ppt", 31.5, "line 27"),
+        ("", 35.0, "the default (no salinity in the header)"),
+    ],
+    ids=["older-export-comment", "another-value", "none"],
+)
+def test_xbt_header_salinity_forms(tmp_path: Path, header_line, salinity, source) -> None:
+    lines = _replace(_lines(XBT), 27, "Salinity          :  33.00 ppt", header_line)
+    [cast] = read_edf(_write(tmp_path / XBT, lines))
+    [reference] = read_edf(DATA / XBT, assumed_salinity_psu=salinity)
+    assert_allclose(cast.profile.speed_mps, reference.profile.speed_mps, **EXACT)
+    note = next(n for n in cast.notes if n.startswith("salinity assumed"))
+    assert f"salinity assumed: {salinity:g} PSU" in note
+    assert source in note
+
+
+def test_xsv_keeps_its_sound_velocity(tmp_path: Path) -> None:
+    """An XSV measures sound speed itself: the column is the profile, row for row.
+
+    The same cast in the older export layout (a ``Depth (m) - Sound Velocity
+    (m/s)`` line, two columns) reads the same.
+    """
+    raw = np.loadtxt(DATA / XSV, skiprows=33, encoding="latin-1")  # lines 34-1259
+    good = raw[:, 2] > 0.0
+    [cast] = read_edf(DATA / XSV)
+    assert cast.temperature_c is None
+    assert cast.salinity_psu is None
+    assert_allclose(cast.profile.depth_m, raw[good, 1], **EXACT)
+    assert_allclose(cast.profile.speed_mps, raw[good, 2], **EXACT)
+    older = [
+        "// This is a MK21 EXPORT DATA FILE  (EDF)",
+        "Date of Launch:  01/17/2023",
+        "Time of Launch:  22:31:05",
+        "Latitude      :  33 30.80000N",
+        "Longitude     :  118 47.90000W",
+        "Probe Type       :  XSV-02",
+        "// This XSV export file has not been noise reduced or averaged.",
+        "Depth (m) - Sound Velocity (m/s)",
+        *(f"{z:.2f}\t{c:.2f}" for z, c in raw[:, 1:]),
+    ]
+    [same] = read_edf(_write(tmp_path / "S2_older.EDF", older))
+    assert same.instrument == "Sippican XSV-02"
+    assert same.dropped_rows == 26
+    assert_allclose(same.profile.speed_mps, cast.profile.speed_mps, **EXACT)
+    assert_allclose(same.profile.depth_m, cast.profile.depth_m, **EXACT)
 
 
 def test_edf_without_position_uses_reference_salinity(tmp_path: Path) -> None:
@@ -473,6 +562,62 @@ def test_csv_round_trip(tmp_path: Path) -> None:
     assert_allclose(bare.profile.speed_mps, speed, rtol=0.0, atol=0.0)
 
 
+@pytest.mark.parametrize("header", [True, False], ids=["with-header", "bare"])
+def test_csv_saved_by_excel(tmp_path: Path, header: bool) -> None:
+    """Excel's "CSV UTF-8" starts the file with a byte-order mark and ends lines CRLF."""
+    lines = CSV_LINES if header else CSV_LINES[1:]
+    path = tmp_path / "excel.csv"
+    path.write_bytes(codecs.BOM_UTF8 + "\r\n".join(lines).encode("utf-8") + b"\r\n")
+    [cast] = read_cast(path)
+    assert_allclose(cast.profile.depth_m, [0.0, 10.0, 20.0], **EXACT)
+    assert_allclose(cast.profile.speed_mps, [1500.0, 1499.0, 1498.5], **EXACT)
+    # A mark before a signature line still tells the format.
+    svp = tmp_path / "caris.txt"
+    svp.write_bytes(codecs.BOM_UTF8 + (DATA / CARIS).read_bytes())
+    assert [c.profile.n_nodes for c in read_cast(svp)] == [s.n_nodes for s in CARIS_SECTIONS]
+
+
+def test_csv_with_a_mark_but_not_utf8(tmp_path: Path) -> None:
+    path = tmp_path / "broken.csv"
+    path.write_bytes(codecs.BOM_UTF8 + b"depth_m,speed_mps\n0,1500\n\xb0,1499\n")
+    with pytest.raises(ValueError, match=r"broken\.csv line 3: field 'encoding'"):
+        read_cast(path)
+
+
+def test_dense_cast_memory_is_linear_in_nodes(tmp_path: Path) -> None:
+    """200,001 nodes (5 mm apart): the interpolation weights hold two numbers a row.
+
+    As a dense (n + 2, n) matrix they took 298 GiB; sparse they take
+    2 (n + 2) values, 2 (n + 2) column indices and n + 3 row pointers.
+    """
+    n = 200_001
+    depth = np.linspace(0.0, 1000.0, n)
+    speed = 1500.0 - 0.02 * depth + 2.0 * np.sin(depth / 37.0)
+    path = tmp_path / "dense.csv"
+    np.savetxt(path, np.column_stack((depth, speed)), delimiter=",", fmt="%.17g")
+    [cast] = read_cast(path)
+    profile = cast.profile
+    assert profile.n_nodes == n
+    z = np.union1d(profile.depth_m, [123.4567, 876.54321])  # as the eigenray solver asks
+    tracemalloc.start()
+    try:
+        weights = profile.interpolation_weights(z)
+        _, peak_bytes = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert weights.shape == (n + 2, n)
+    assert weights.nnz == 2 * (n + 2)
+    # Linear: under 100 bytes a node (a dense matrix needs 8 n bytes a node).
+    assert peak_bytes < 100 * n, peak_bytes
+    assert_allclose(weights @ profile.speed_mps, np.interp(z, depth, speed), rtol=0.0, atol=1e-9)
+    assert_allclose(weights.sum(axis=1), 1.0, rtol=0.0, atol=1e-12)
+    # A small grid's matrix is the dense hat-function matrix it was before.
+    small = profile.interpolation_weights([0.0, 0.0025, 1000.0]).toarray()
+    assert_allclose(small[:, :2], [[1.0, 0.0], [0.5, 0.5], [0.0, 0.0]], rtol=0.0, atol=1e-9)
+    assert_allclose(small[2, -1], 1.0, rtol=0.0, atol=0.0)
+    assert_allclose(small.sum(axis=1), 1.0, rtol=0.0, atol=1e-12)
+
+
 # -- errors ------------------------------------------------------------------------
 
 
@@ -531,6 +676,27 @@ ERRORS = {
         XBT,
         lambda s: s[:37],
         r"T5_00004\.EDF line 37: field 'data' value '' is missing",
+    ),
+    "edf-xbt-bad-header-salinity": (
+        XBT,
+        lambda s: _replace(s, 27, "33.00 ppt", "3x.00 ppt"),
+        r"T5_00004\.EDF line 27: field 'salinity' value '3x\.00' is not a number",
+    ),
+    "edf-xbt-impossible-header-salinity": (
+        XBT,
+        lambda s: _replace(s, 27, "33.00 ppt", "330.0 ppt"),
+        r"T5_00004\.EDF line 27: field 'salinity' value '330\.0' is not a practical salinity",
+    ),
+    "edf-xsv-no-depth": (
+        XSV,
+        lambda s: _replace(s, 31, "Depth (m)", "Range (m)"),
+        r"S2_synthetic\.EDF line 33: field 'header' value 'elapsed_s, range \(m\), speed_mps' "
+        r"has no depth column",
+    ),
+    "edf-xbt-no-temperature-or-speed": (
+        XBT,
+        lambda s: _replace(_replace(s, 35, "Temperature", "Tension"), 36, "Sound Velocity", "SV"),
+        r"T5_00004\.EDF line 37: field 'header' value .* has no temperature or sound velocity",
     ),
     "asvp-truncated": (
         ASVP,

@@ -1,7 +1,7 @@
 """Readers for sound speed, CTD and XBT cast files, each returned as a validated :class:`Cast`.
 
 Survey instruments write their casts in their own text formats: plain CSV,
-Lockheed Martin Sippican MK21 export (``.EDF``, XBT and XCTD), Kongsberg SIS
+Lockheed Martin Sippican MK21 export (``.EDF``: XBT, XSV and XCTD), Kongsberg SIS
 ``.asvp``, CARIS ``[SVP_VERSION_2]`` ``.svp`` (several casts per file),
 Sea-Bird ``.cnv`` and AML ``.calc``. This module turns each into a
 :class:`Cast`: a :class:`~graphslam.acoustics.ssp.SoundSpeedProfile` with
@@ -31,6 +31,7 @@ Examples
 
 from __future__ import annotations
 
+import codecs
 import datetime as dt
 import logging
 import re
@@ -160,9 +161,23 @@ class Cast:
 
 
 def _read_lines(path) -> tuple[str, list[str]]:
-    """File name and its lines. Latin-1 never fails and keeps ASCII as is (EDF headers use it)."""
+    """File name and its lines.
+
+    Latin-1 never fails and keeps ASCII as is (EDF headers use it). A file
+    that starts with a UTF-8 byte-order mark (Excel's "CSV UTF-8") is UTF-8
+    and the mark is not part of its first line.
+    """
     path = Path(path)
-    return path.name, path.read_text(encoding="latin-1").splitlines()
+    raw = path.read_bytes()
+    if raw.startswith(codecs.BOM_UTF8):
+        try:
+            return path.name, raw[len(codecs.BOM_UTF8) :].decode("utf-8").splitlines()
+        except UnicodeDecodeError as error:
+            line_no = raw[: error.start + len(codecs.BOM_UTF8)].count(b"\n") + 1
+            raise _error(
+                path.name, line_no, "encoding", "UTF-8 byte-order mark", f"but {error.reason}"
+            ) from None
+    return path.name, raw.decode("latin-1").splitlines()
 
 
 def _error(name: str, line_no: int, field_name: str, value: str, problem: str) -> ValueError:
@@ -525,37 +540,79 @@ def _edf_field(label: str) -> str:
     return lower.strip()
 
 
-def read_edf(path, *, assumed_salinity_psu: float = DEFAULT_ASSUMED_SALINITY_PSU) -> list[Cast]:
-    """Read a Lockheed Martin Sippican MK21 export data file (EDF): XBT, XCTD.
+# Header salinity of a temperature-only probe: newer exports write
+# ``Salinity : 33.00 ppt`` under ``// Information - XBT``, older ones the
+# comment ``// Sound velocity derived with assumed salinity: 35.00 ppt``.
+_EDF_SALINITY = re.compile(
+    r"^(?://\s*Sound velocity derived with assumed salinity|Salinity)\s*:\s*(?P<value>\S+)"
+    r"\s*(?P<unit>ppt|psu)?\s*$",
+    re.IGNORECASE,
+)
+
+
+def _edf_header_salinity(name: str, lines: list[str], last_line: int) -> tuple[float, str] | None:
+    """(salinity, where) of the header's salinity line, or None; a bad one raises ValueError."""
+    for line_no, line in enumerate(lines[: last_line - 1], 1):
+        match = _EDF_SALINITY.match(line.strip())
+        if match is None:
+            continue
+        value = match.group("value")
+        salinity = _number(value, name=name, line_no=line_no, field_name="salinity")
+        if not 0.0 <= salinity <= OPEN_OCEAN_SALINITY_RANGE_PSU[1]:
+            raise _error(
+                name,
+                line_no,
+                "salinity",
+                value,
+                f"is not a practical salinity in [0, {OPEN_OCEAN_SALINITY_RANGE_PSU[1]:g}]",
+            )
+        return salinity, f"the MK21 header ('{line.strip()}', line {line_no})"
+    return None
+
+
+def read_edf(path, *, assumed_salinity_psu: float | None = None) -> list[Cast]:
+    """Read a Lockheed Martin Sippican MK21 export data file (EDF): XBT, XSV, XCTD.
 
     Header lines ``Key : value`` give the launch date (mm/dd/yyyy) and time
     (taken as UTC), latitude and longitude (degrees, decimal minutes,
     N/S/E/W) and probe type. Columns come either from a ``Depth (m) -
-    Temperature (C) - ...`` line (XCTD export) or from ``FieldN : name``
+    Temperature (C) - ...`` line (older exports) or from ``FieldN : name``
     lines ended by ``// Data`` (newer exports). Salinity labelled ppt is
     taken as practical salinity.
 
-    Sound speed: a probe that measures salinity (XCTD) keeps the MK21's own
-    sound velocity column (TEOS-10 from T and S without one; the RMS
-    difference between the two is noted). A temperature-only probe (XBT)
-    gets TEOS-10 sound speed from T and ``assumed_salinity_psu``; the MK21's
-    column, computed with the salinity its operator entered, is not used and
-    its RMS difference is noted. Rows whose status differs from
-    :data:`EDF_GOOD_STATUS` are dropped; measured salinity must lie in
-    :data:`OPEN_OCEAN_SALINITY_RANGE_PSU`.
+    Sound speed, by what the probe measures:
+
+    - salinity and temperature (XCTD): the MK21's own sound velocity column
+      (TEOS-10 from T and S without one; the RMS difference between the two
+      is noted);
+    - temperature only (XBT): TEOS-10 from T and one salinity at every
+      depth: ``assumed_salinity_psu`` if given, else the salinity the
+      operator entered in the MK21, read from the header (``Salinity :
+      33.00 ppt``, or ``// Sound velocity derived with assumed salinity:
+      35.00 ppt`` in older exports), else
+      :data:`DEFAULT_ASSUMED_SALINITY_PSU`. The MK21's own sound velocity
+      column is not used; its RMS difference from the profile is noted;
+    - sound speed itself (XSV-01/02, no temperature column): the file's
+      sound velocity column as measured.
+
+    Rows whose status differs from :data:`EDF_GOOD_STATUS` are dropped;
+    measured salinity must lie in :data:`OPEN_OCEAN_SALINITY_RANGE_PSU`; the
+    shared row validation drops sound speeds outside the physical band
+    (the zeros an XSV writes after its wire breaks).
 
     Parameters
     ----------
     path : str or path-like
-    assumed_salinity_psu : float, default 35.0
+    assumed_salinity_psu : float, optional
         Practical salinity (PSS-78) assumed at every depth for probes
-        without conductivity (XBT); ignored for XCTD.
+        without conductivity (XBT), overriding the header's; ignored for
+        XCTD and XSV.
 
     Returns
     -------
     list of Cast
         One cast. When salinity was assumed, ``salinity_psu`` is None and
-        ``notes`` says so and with which value.
+        ``notes`` says which value and where it came from.
     """
     name, lines = _read_lines(path)
     header: dict[str, tuple[int, str]] = {}
@@ -594,17 +651,11 @@ def read_edf(path, *, assumed_salinity_psu: float = DEFAULT_ASSUMED_SALINITY_PSU
             "",
             "is missing: no 'Depth (m) - ...' column line or '// Data' marker with 'FieldN' lines",
         )
-    for required in ("depth_m", "temperature_c"):
-        if required not in columns:
-            raise _error(
-                name,
-                first_data - 1,
-                "header",
-                ", ".join(columns),
-                f"has no {required.split('_')[0]} column",
-            )
+    if "depth_m" not in columns or not ({"temperature_c", "speed_mps"} & set(columns)):
+        missing = "depth" if "depth_m" not in columns else "temperature or sound velocity"
+        raise _error(name, first_data - 1, "header", ", ".join(columns), f"has no {missing} column")
     max_salinity = OPEN_OCEAN_SALINITY_RANGE_PSU[1]
-    if not 0.0 <= assumed_salinity_psu <= max_salinity:
+    if assumed_salinity_psu is not None and not 0.0 <= assumed_salinity_psu <= max_salinity:
         raise ValueError(
             f"{name}: assumed_salinity_psu = {assumed_salinity_psu} is not in [0, {max_salinity:g}]"
         )
@@ -631,11 +682,19 @@ def read_edf(path, *, assumed_salinity_psu: float = DEFAULT_ASSUMED_SALINITY_PSU
             raise _error(name, d_line, "date", stamp, "is not 'mm/dd/yyyy hh:mm:ss'") from None
         notes.append("launch time from the MK21 header, taken as UTC")
 
-    depth, temperature = col["depth_m"], col["temperature_c"]
+    depth = col["depth_m"]
+    temperature = col.get("temperature_c")
     salinity = col.get("salinity_psu")
     file_speed = col.get("speed_mps")
+    probe = header.get("Probe Type", (0, "unknown probe"))[1]
     reference = None
-    if salinity is not None:
+    if temperature is None:
+        speed = file_speed
+        notes.append(
+            f"sound speed measured by the probe ({probe}): the file's Sound Velocity column; "
+            "no temperature or salinity"
+        )
+    elif salinity is not None:
         teos10 = _teos10_speed(
             depth,
             temperature,
@@ -652,20 +711,30 @@ def read_edf(path, *, assumed_salinity_psu: float = DEFAULT_ASSUMED_SALINITY_PSU
             speed = teos10
             notes.append("sound speed by TEOS-10 from the measured T and S")
     else:
+        from_header = _edf_header_salinity(name, lines, first_data)
+        if assumed_salinity_psu is not None:
+            assumed, where = assumed_salinity_psu, "the caller (assumed_salinity_psu)"
+            if from_header is not None and from_header[0] != assumed_salinity_psu:
+                where += f", not the {from_header[0]:g} of {from_header[1]}"
+        elif from_header is not None:
+            assumed, where = from_header
+        else:
+            assumed = DEFAULT_ASSUMED_SALINITY_PSU
+            where = "the default (no salinity in the header)"
         speed = _teos10_speed(
             depth,
             temperature,
-            assumed_salinity_psu,
+            assumed,
             latitude_deg=latitude,
             longitude_deg=longitude,
             notes=notes,
         )
         notes.append(
-            f"salinity assumed: {assumed_salinity_psu:g} PSU at every depth (temperature-only "
-            "probe); sound speed by TEOS-10 from T and the assumed salinity"
+            f"salinity assumed: {assumed:g} PSU at every depth (temperature-only probe), "
+            f"from {where}; sound speed by TEOS-10 from T and that salinity"
         )
         if file_speed is not None:
-            entered = header.get("Salinity", (0, "an unstated salinity"))[1]
+            entered = "an unstated salinity" if from_header is None else f"{from_header[0]:g} PSU"
             reference = (
                 file_speed,
                 f"the file's own Sound Velocity column (MK21, with {entered}; not used)",
@@ -680,7 +749,7 @@ def read_edf(path, *, assumed_salinity_psu: float = DEFAULT_ASSUMED_SALINITY_PSU
         _validated_cast(
             name=name,
             source=name,
-            instrument=f"Sippican {header.get('Probe Type', (0, 'unknown probe'))[1]}",
+            instrument=f"Sippican {probe}",
             line_no=line_no,
             depth_m=depth,
             speed_mps=speed,
@@ -1235,7 +1304,7 @@ def read_cast(path, *, format: str | None = None, **options) -> list[Cast]:
         format = path.suffix.lower().lstrip(".")
         if format not in _READERS:
             with path.open(encoding="latin-1") as stream:
-                first = stream.readline()
+                first = stream.readline().removeprefix(codecs.BOM_UTF8.decode("latin-1"))
             format = next((fmt for fmt, test in _SIGNATURES if test(first)), None)
             if format is None:
                 raise ValueError(

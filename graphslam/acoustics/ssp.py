@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
 
 # Sound speed in sea water spans roughly 1400-1600 m/s (fresh cold water to
 # warm deep brine); anything outside this band is a unit or parsing error.
@@ -143,21 +144,27 @@ class SoundSpeedProfile:
         self.check_covers(depth_m)
         return self.layer_gradients[self.layer_index(depth_m)]
 
-    def interpolation_weights(self, depth_m) -> np.ndarray:
-        """Matrix W with c(depth) = W @ speed_mps, shape (len(depth), n).
+    def interpolation_weights(self, depth_m) -> sparse.csr_array:
+        """Sparse matrix W with c(depth) = W @ speed_mps, shape (len(depth), n).
 
         Its rows are the derivatives of c(depth) with respect to each node
-        speed: the hat functions of the piecewise-linear interpolant.
+        speed: the hat functions of the piecewise-linear interpolant, so each
+        row holds at most two non-zeros and the matrix takes memory linear
+        in ``len(depth) + n`` (a dense one for a 200,001-node cast resampled
+        on its own nodes would take 298 GiB). ``W @ x`` and ``A @ W`` with
+        dense ``x``, ``A`` give dense arrays; ``W.toarray()`` is the dense
+        matrix for small grids.
         """
         d = np.atleast_1d(np.asarray(depth_m, dtype=float))
         self.check_covers(d)
         i = self.layer_index(d)
         w = (d - self.depth_m[i]) / (self.depth_m[i + 1] - self.depth_m[i])
-        out = np.zeros((d.size, self.n_nodes))
-        rows = np.arange(d.size)
-        out[rows, i] = 1.0 - w
-        out[rows, i + 1] += w
-        return out
+        # Row r holds (1 - w) at column i and w at column i + 1; a zero weight
+        # stays an explicit entry so every row has the same two columns.
+        data = np.column_stack((1.0 - w, w)).ravel()
+        columns = np.column_stack((i, i + 1)).ravel()
+        pointers = np.arange(0, 2 * d.size + 1, 2)
+        return sparse.csr_array((data, columns, pointers), shape=(d.size, self.n_nodes))
 
     # -- derived profiles ----------------------------------------------------
 
