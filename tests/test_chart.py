@@ -159,10 +159,12 @@ def test_estimate_shifted_east_shifts_the_chart_by_10_m(clean_log):
     assert_allclose(s1.depth_m, s0.depth_m, atol=1e-9)
     err = chart.sounding_errors(clean_log, s1)
     assert_allclose(err.east_m, 10.0, atol=0.01)
-    # Gridded: the same cells, 10 m further east.
+    # Gridded in the local frame: the same cells, 10 m further east.
     b = (-1000.0, 1000.0, -200.0, 1400.0)
-    g0 = chart.grid_chart(s0, cell_m=10.0, bounds=b)
-    g1 = chart.grid_chart(s1, cell_m=10.0, bounds=(b[0] + 10.0, b[1] + 10.0, b[2], b[3]))
+    g0 = chart.grid_chart(s0, cell_m=10.0, bounds=b, crs=None)
+    g1 = chart.grid_chart(
+        s1, cell_m=10.0, bounds=(b[0] + 10.0, b[1] + 10.0, b[2], b[3]), crs=None
+    )
     assert_allclose(g1.x.values - g0.x.values, 10.0)
     assert_array_equal(g1.n_soundings.values, g0.n_soundings.values)
     assert_allclose(g1.depth.values, g0.depth.values, atol=1e-9, equal_nan=True)
@@ -263,8 +265,8 @@ def test_gridding_conserves_soundings_and_labels_cells(clean_log):
     assert got == labels.tolist()
     # Flat 210 m seabed: every cell's mean lies within a few σ of it.
     assert np.all(np.abs(g.depth.values[has] - 210.0) < 4.0 * g.depth_uncertainty.values[has])
-    # A bounds box holding part of the soundings: inside + outside = all.
-    part = chart.grid_chart(s, cell_m=25.0, bounds=(-500.0, 200.0, 0.0, 600.0))
+    # A bounds box (local frame) holding part of the soundings: inside + outside = all.
+    part = chart.grid_chart(s, cell_m=25.0, bounds=(-500.0, 200.0, 0.0, 600.0), crs=None)
     assert int(part.n_soundings.sum()) + part.attrs["n_soundings_outside"] == 490
     assert 0 < int(part.n_soundings.sum()) < 490
 
@@ -282,7 +284,7 @@ def test_grid_refuses_bad_arguments():
 
 def test_netcdf_round_trip_with_cf_attributes(clean_log, tmp_path):
     s = chart.soundings(_with_fls_sigmas(clean_log), truth_estimate(clean_log))
-    g = chart.grid_chart(s, cell_m=50.0)
+    g = chart.grid_chart(s, cell_m=50.0, crs=None)  # local frame; UTM: tests/test_export.py
     path = chart.write_chart(g, tmp_path / "chart.nc")
     with xr.open_dataset(path, engine="h5netcdf") as back:
         back.load()
@@ -314,7 +316,7 @@ def test_write_chart_refuses_what_gmt_would_misread(clean_log, tmp_path):
     with pytest.raises(ValueError, match="coordinate 'x' does not increase"):
         chart.write_chart(g.isel(x=slice(None, None, -1)), tmp_path / "bad.nc")
     with pytest.raises(ValueError, match="variable 'depth' has dimensions"):
-        chart.write_chart(g.transpose("x", "y"), tmp_path / "bad.nc")
+        chart.write_chart(g.transpose("x", "y", ...), tmp_path / "bad.nc")
 
 
 # -- a real scenario ------------------------------------------------------------
@@ -353,3 +355,39 @@ def test_soundings_refuse_missing_noise_figures_and_bad_epochs(clean_log):
     wrong = dataclasses.replace(est, ssp_epoch_of_ping=est.ssp_epoch_of_ping + 100)
     with pytest.raises(ValueError, match=r"ssp_epoch_of_ping\[0\] = 100"):
         chart.soundings(clean_log, wrong)
+
+
+# -- calibration ----------------------------------------------------------------
+
+
+def test_calibration_counts_the_truth_inside_the_claimed_95_percent(clean_log):
+    """Errors put by hand at known multiples of σ: the coverages are exact fractions."""
+    log = _with_fls_sigmas(clean_log)
+    s = chart.soundings(log, truth_estimate(clean_log, position_sigma_m=1.0))
+    err = chart.sounding_errors(clean_log, s)
+    assert np.max(np.abs(err.vertical_m)) < 1e-6  # noise-free log, exact estimate
+    n = len(s)
+    sigma_z = s.sigma_vertical_m
+    # Every 5th sounding 2.5 σ too deep (outside 1.96 σ), the rest 1.5 σ (inside).
+    k = np.where(np.arange(n) % 5 == 0, 2.5, 1.5)
+    shifted = dataclasses.replace(s, depth_m=s.depth_m + k * sigma_z)
+    cal = chart.chart_calibration(clean_log, shifted, crs=None)
+    assert cal["chart_sounding_n_scored"] == n
+    assert_allclose(cal["chart_sounding_tvu_coverage"], 1.0 - np.mean(k > 1.96), rtol=1e-12)
+    assert cal["chart_sounding_thu_coverage"] == 1.0
+    assert cal["chart_sounding_ellipse_coverage"] == 1.0
+    # Every sounding 1 m east: radius 2.45 √λmax vs the ellipse's exact 95 % region.
+    moved = dataclasses.replace(s, east_m=s.east_m + 1.0)
+    cal = chart.chart_calibration(clean_log, moved, crs="utm")
+    h95 = s44.horizontal_95_m(s.horizontal_cov_m2)
+    assert np.all(h95 > 2.45)  # σ ≥ 1 m from the position alone: 1 m is always inside
+    assert cal["chart_sounding_thu_coverage"] == 1.0
+    assert cal["chart_cell_thu_coverage"] == 1.0
+    # All soundings 10 σ too deep: no sounding and no cell is covered.
+    deep = dataclasses.replace(s, depth_m=s.depth_m + 10.0 * sigma_z + 50.0)
+    cal = chart.chart_calibration(clean_log, deep)
+    assert cal["chart_sounding_tvu_coverage"] == 0.0
+    assert cal["chart_cell_tvu_coverage"] == 0.0
+    assert cal["chart_cell_n_scored"] > 10
+    summary = chart.chart_error_summary(clean_log, deep)
+    assert summary["chart_cell_tvu_coverage"] == 0.0

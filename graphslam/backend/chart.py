@@ -30,21 +30,43 @@ import math
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+import pyproj
 import xarray as xr
 
 from graphslam.acoustics.raytrace import invert
 from graphslam.acoustics.ssp import PROFILE_FLOOR_M, SoundSpeedProfile
 from graphslam.backend import s44
 from graphslam.backend.estimate import Estimate
+from graphslam.backend.georef import (
+    EARTH_RADIUS_M,
+    SEA_SURFACE_DEPTH_EPSG,
+    VERTICAL_CRS_KEY,
+    Georeference,
+    LocalFrame,
+    resolve_crs,
+    vertical_crs,
+)
 from graphslam.missionlog.records import MissionLog
 
 logger = logging.getLogger(__name__)
 
-#: Sphere radius of the equirectangular local <-> geographic mapping (IUGG mean
-#: radius), the same as the simulated worlds use.
-EARTH_RADIUS_M = 6_371_008.8
+__all__ = [
+    "EARTH_RADIUS_M",
+    "CHI2_2DOF_95",
+    "ContactPoints",
+    "SoundingErrors",
+    "Soundings",
+    "chart_calibration",
+    "chart_error_summary",
+    "chart_georeference",
+    "grid_chart",
+    "sounding_errors",
+    "soundings",
+    "write_chart",
+]
 
 # Variances are floored at (1 mm)^2 before inverse-variance weighting, so a
 # "perfect" estimate with zero covariance still grids.
@@ -76,6 +98,9 @@ class Soundings:
         The estimator whose products were used.
     origin_latitude_deg, origin_longitude_deg : float
         Origin of the local frame (NaN when the log does not give it).
+    vertical_crs : str
+        The log's ``meta["vertical_crs"]`` ("" when it names none: depth
+        below the instantaneous sea surface, EPSG:5831).
     """
 
     fan_index: np.ndarray
@@ -91,6 +116,7 @@ class Soundings:
     method: str = ""
     origin_latitude_deg: float = float("nan")
     origin_longitude_deg: float = float("nan")
+    vertical_crs: str = ""
 
     def __post_init__(self) -> None:
         n = np.asarray(self.fan_index).size
@@ -121,6 +147,17 @@ class Soundings:
     def valid(self) -> np.ndarray:
         """Soundings with a finite position, shape (n,) bool."""
         return np.isfinite(self.east_m) & np.isfinite(self.north_m) & np.isfinite(self.depth_m)
+
+    @property
+    def beam_index(self) -> np.ndarray:
+        """Position of each sounding among its ping's fan rows (fan-table order), shape (n,)."""
+        order = np.lexsort((self.fan_index, self.ping_index))
+        ping = self.ping_index[order]
+        starts = np.flatnonzero(np.diff(ping, prepend=ping[:1] - 1)) if ping.size else ping
+        rank = np.arange(ping.size) - np.repeat(starts, np.diff(np.append(starts, ping.size)))
+        out = np.empty(ping.size, dtype=int)
+        out[order] = rank
+        return out
 
     @property
     def sigma_vertical_m(self) -> np.ndarray:
@@ -382,6 +419,7 @@ def soundings(
         method=estimate.method,
         origin_latitude_deg=_meta_float(log, "origin_latitude_deg"),
         origin_longitude_deg=_meta_float(log, "origin_longitude_deg"),
+        vertical_crs=str(log.meta.get(VERTICAL_CRS_KEY, "")),
     )
 
 
@@ -404,6 +442,9 @@ def _meta_float(log: MissionLog, key: str) -> float:
 _NO_SOUNDINGS = 0
 _NOT_MET = 1
 
+#: Name of the CF grid-mapping variable of a georeferenced chart.
+GRID_MAPPING = "crs"
+
 
 def _flag_table(orders: tuple[str, ...]) -> tuple[np.ndarray, list[str], dict[str, int]]:
     """flag_values, flag_meanings and name -> code for orders given strictest first."""
@@ -416,68 +457,124 @@ def _flag_table(orders: tuple[str, ...]) -> tuple[np.ndarray, list[str], dict[st
     return np.arange(len(meanings), dtype=np.int8), meanings, codes
 
 
-def grid_chart(
-    soundings: Soundings,
-    *,
-    cell_m: float = 25.0,
-    bounds: tuple[float, float, float, float] | None = None,
-    errors_correlated: bool = True,
-    orders: tuple[str, ...] = s44.DEFAULT_ORDERS,
-) -> xr.Dataset:
-    """Grid soundings into square cells: weighted mean depth, its uncertainty, S-44 order.
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ContactPoints:
+    """Estimated bottom contacts to put on the chart as point features.
 
-    In each cell: depth = inverse-variance weighted mean of the soundings'
-    depths (weights 1/σ_z², σ_z² floored at (1 mm)²); uncertainty (1σ) =
-    √(σ_mean² + s²), s² the weighted spread of the depths about the mean
-    (seabed relief within the cell and errors the propagation missed) and
-    σ_mean the propagated σ of the mean: with ``errors_correlated`` (the
-    default) the weighted mean of the soundings' σ, because the dominant
-    terms — sonar position and SSP — are shared by the soundings of a
-    cell; otherwise 1/√Σw (independent errors; optimistic). The horizontal
-    covariance of the cell is the matching combination of the soundings'
-    2×2 covariances. A cell holding any sounding without a finite
-    covariance gets the plain mean and NaN uncertainties (it meets no
-    order). The S-44 order is :func:`graphslam.backend.s44.order_met` of
-    (depth, uncertainty, horizontal covariance).
+    Attributes
+    ----------
+    contact_id : ndarray of int, shape (J,)
+    position_m : ndarray, shape (J, 3)
+        (east, north, depth) in the local frame (m).
+    cov_m2 : ndarray, shape (J, 3, 3)
+        Its covariance (m²); NaN where unknown.
+    """
+
+    contact_id: np.ndarray
+    position_m: np.ndarray
+    cov_m2: np.ndarray
+
+    def __post_init__(self) -> None:
+        ids = np.array(self.contact_id, dtype=np.int64).reshape(-1)
+        j = ids.size
+        for name, value, shape in (
+            ("position_m", self.position_m, (j, 3)),
+            ("cov_m2", self.cov_m2, (j, 3, 3)),
+        ):
+            arr = np.array(value, dtype=float)
+            if arr.shape != shape:
+                raise ValueError(f"ContactPoints.{name} has shape {arr.shape}, expected {shape}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        ids.setflags(write=False)
+        object.__setattr__(self, "contact_id", ids)
+
+    @classmethod
+    def from_estimate(cls, estimate: Estimate) -> ContactPoints:
+        """The contacts of an estimate (``contact_id``, ``contact_m``, ``contact_cov_m2``)."""
+        return cls(
+            contact_id=estimate.contact_id,
+            position_m=estimate.contact_m,
+            cov_m2=estimate.contact_cov_m2,
+        )
+
+
+def chart_georeference(soundings: Soundings, crs="utm") -> Georeference | None:
+    """The georeference of a chart of these soundings, or None for the local frame.
 
     Parameters
     ----------
     soundings : Soundings
-        From :func:`soundings`; rows with a NaN position are skipped.
-    cell_m : float, default 25
-        Cell size (m).
-    bounds : (x_min, x_max, y_min, y_max), optional
-        Grid edges (m, local frame). Default: the valid soundings' extent
-        snapped outwards to multiples of ``cell_m``. Soundings outside are
-        dropped (``dataset.attrs["n_soundings_outside"]``).
-    errors_correlated : bool, default True
-        How the soundings' uncertainties combine in a cell (see above).
-    orders : tuple of str, default ("special", "1a", "2")
-        S-44 orders to label, strictest first.
-
-    Returns
-    -------
-    xarray.Dataset
-        Dimensions (y, x), cell centres increasing; variables ``depth``
-        (m, positive down, NaN without soundings), ``depth_uncertainty``
-        (1σ, m), ``horizontal_uncertainty`` (1σ along the error ellipse's
-        major axis, m), ``n_soundings`` and ``s44_order`` (int8 CF flags);
-        coordinates ``x``, ``y`` (m) and, when the soundings know the
-        frame's origin, ``lat(y)``, ``lon(x)`` by an equirectangular
-        mapping; global attributes ``Conventions="CF-1.8"``, ``title``,
-        ``history`` and the provenance.
-
-    Raises
-    ------
-    ValueError
-        On a non-positive ``cell_m`` or empty / inverted ``bounds``.
+        Their ``origin_latitude_deg`` / ``origin_longitude_deg`` tie the
+        local frame to WGS 84 (:class:`graphslam.backend.georef.LocalFrame`),
+        ``vertical_crs`` names the vertical reference ("" for the sea
+        surface, EPSG:5831).
+    crs : "utm", CRS spec or None
+        See :func:`graphslam.backend.georef.resolve_crs`; None keeps the
+        local frame. With "utm" and no known origin the chart stays in the
+        local frame (logged as a warning); any other CRS then raises.
     """
+    if crs is None:
+        return None
+    lat0, lon0 = soundings.origin_latitude_deg, soundings.origin_longitude_deg
+    if not (np.isfinite(lat0) and np.isfinite(lon0)):
+        if isinstance(crs, str) and crs.strip().lower() == "utm":
+            logger.warning(
+                "chart: the log gives no origin (meta origin_latitude_deg / "
+                "origin_longitude_deg): the chart stays in the local frame, not georeferenced"
+            )
+            return None
+        raise ValueError(
+            f"chart: crs = {crs!r} asked for, but the log gives no origin (meta "
+            f"origin_latitude_deg = {lat0}, origin_longitude_deg = {lon0})"
+        )
+    source = f"soundings of '{soundings.method or 'unknown'}'"
+    frame = LocalFrame(origin_latitude_deg=lat0, origin_longitude_deg=lon0, source=source)
+    meta = {VERTICAL_CRS_KEY: soundings.vertical_crs} if soundings.vertical_crs else None
+    return Georeference(
+        frame=frame, crs=resolve_crs(crs, frame), vertical=vertical_crs(meta, source=source)
+    )
+
+
+class _Grid(NamedTuple):
+    """Valid soundings binned into square cells, and the cells' statistics."""
+
+    x0: float  # lower-left corner of the grid (m, chart frame)
+    y0: float
+    nx: int
+    ny: int
+    x_m: np.ndarray  # (n,) every sounding in the chart frame (NaN where invalid)
+    y_m: np.ndarray
+    cov_m2: np.ndarray  # (n, 3, 3) every sounding's covariance in the chart frame
+    rows: np.ndarray  # (m,) sounding of each binned entry (valid and inside)
+    cell: np.ndarray  # (m,) flat cell (iy * nx + ix) of each binned entry
+    weight: np.ndarray  # (m,) its weight in the cell mean (sums to 1 over a cell)
+    count: np.ndarray  # (ny * nx,) soundings per cell
+    mean: np.ndarray  # (ny * nx,) weighted mean depth, NaN without soundings
+    uncertainty: np.ndarray  # (ny * nx,) 1-sigma of the cell depth
+    cell_h: np.ndarray  # (ny * nx, 2, 2) horizontal covariance of the cell
+    n_outside: int
+
+
+def _grid(
+    soundings: Soundings,
+    geo: Georeference | None,
+    *,
+    cell_m: float,
+    bounds,
+    errors_correlated: bool,
+) -> _Grid:
     if not (np.isfinite(cell_m) and cell_m > 0.0):
         raise ValueError(f"grid_chart: cell_m = {cell_m} must be finite and positive")
-    ok = soundings.valid
-    e, nn, z = soundings.east_m[ok], soundings.north_m[ok], soundings.depth_m[ok]
-    var = soundings.cov_m2[ok, 2, 2]
-    hcov = soundings.horizontal_cov_m2[ok]
+    if geo is None:
+        x_all, y_all, cov_all = soundings.east_m, soundings.north_m, soundings.cov_m2
+    else:
+        x_all, y_all = geo.projected(soundings.east_m, soundings.north_m)
+        cov_all = geo.covariance(soundings.east_m, soundings.north_m, soundings.cov_m2)
+    valid = np.flatnonzero(soundings.valid)
+    e, nn, z = x_all[valid], y_all[valid], soundings.depth_m[valid]
+    var = cov_all[valid, 2, 2]
+    hcov = cov_all[valid, :2, :2]
     if bounds is None:
         if e.size == 0:
             raise ValueError("grid_chart: no valid soundings and no bounds to make an empty grid")
@@ -503,12 +600,14 @@ def grid_chart(
     iy[(iy == ny) & np.isclose(nn, y0 + ny * cell_m)] = ny - 1
     inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
     n_outside = int(np.count_nonzero(~inside))
+    rows = valid[inside]
     ix, iy, z, var, hcov = ix[inside], iy[inside], z[inside], var[inside], hcov[inside]
     cell = iy * nx + ix
     n_cells = nx * ny
 
     def total(values):
-        return np.bincount(cell, weights=values, minlength=n_cells)
+        # float even when no sounding falls inside (bincount of nothing is int).
+        return np.bincount(cell, weights=values, minlength=n_cells).astype(float)
 
     count = np.bincount(cell, minlength=n_cells)
     known = np.isfinite(var) & np.all(np.isfinite(hcov), axis=(1, 2))
@@ -521,12 +620,13 @@ def grid_chart(
         mean = total(w_used * z) / sum_w
         spread2 = total(w_used * (z - mean[cell]) ** 2) / sum_w
         sigma = np.sqrt(np.where(known, np.maximum(var, 0.0), 0.0))
+        weight = w_used / sum_w[cell]
         if errors_correlated:
             sigma_mean = total(w_used * sigma) / sum_w
-            weights_h = w_used / sum_w[cell]
+            weights_h = weight
         else:
             sigma_mean = 1.0 / np.sqrt(sum_w)
-            weights_h = (w_used / sum_w[cell]) ** 2
+            weights_h = weight**2
     h_known = np.where(known[:, None, None], hcov, 0.0)
     cell_h = np.stack(
         [
@@ -539,82 +639,246 @@ def grid_chart(
     mean[~has] = np.nan
     uncertainty[~has | cell_unknown] = np.nan
     cell_h[~has | cell_unknown] = np.nan
+    return _Grid(
+        x0=float(x0),
+        y0=float(y0),
+        nx=nx,
+        ny=ny,
+        x_m=x_all,
+        y_m=y_all,
+        cov_m2=cov_all,
+        rows=rows,
+        cell=cell,
+        weight=weight,
+        count=count,
+        mean=mean,
+        uncertainty=uncertainty,
+        cell_h=cell_h,
+        n_outside=n_outside,
+    )
 
+
+def _ellipse_95(cov_2x2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """95 % error ellipse of 2×2 covariances: semi-major, semi-minor (m), azimuth (°).
+
+    Semi-axes 2.45 √λ (√χ²₂(0.95) = 2.4477, as S-44 rounds it); the azimuth
+    of the major axis clockwise from the frame's y axis (north), in [0, 180).
+    """
+    a = cov_2x2[..., 0, 0]
+    b = 0.5 * (cov_2x2[..., 0, 1] + cov_2x2[..., 1, 0])
+    c = cov_2x2[..., 1, 1]
+    root = np.sqrt((0.5 * (a - c)) ** 2 + b * b)
+    lam_max = 0.5 * (a + c) + root
+    lam_min = np.maximum(0.5 * (a + c) - root, 0.0)
+    # Eigenvector of λmax as (east, north): (b, λmax − a) or, when that vanishes
+    # (an axis-aligned ellipse), (λmax − c, b); the longer of the two is exact.
+    ve1, vn1, ve2, vn2 = b, lam_max - a, lam_max - c, b
+    first = np.hypot(ve1, vn1) >= np.hypot(ve2, vn2)
+    azimuth = np.degrees(np.arctan2(np.where(first, ve1, ve2), np.where(first, vn1, vn2)))
+    k = s44.HORIZONTAL_95_FACTOR
+    return k * np.sqrt(np.maximum(lam_max, 0.0)), k * np.sqrt(lam_min), np.mod(azimuth, 180.0)
+
+
+def _depth_names(vertical: pyproj.CRS | None) -> dict[str, str]:
+    """CF attributes of a depth variable referred to a vertical CRS."""
+    if vertical is None or vertical.to_epsg() == SEA_SURFACE_DEPTH_EPSG:
+        return {"standard_name": "sea_floor_depth_below_sea_surface"}
+    datum = vertical.datum.name if vertical.datum is not None else vertical.name
+    if "mean sea level" in datum.lower():
+        return {"standard_name": "sea_floor_depth_below_mean_sea_level"}
+    return {"comment": f"depth below {datum} ({vertical.name})"}
+
+
+def grid_chart(
+    soundings: Soundings,
+    *,
+    cell_m: float = 25.0,
+    bounds: tuple[float, float, float, float] | None = None,
+    errors_correlated: bool = True,
+    orders: tuple[str, ...] = s44.DEFAULT_ORDERS,
+    crs="utm",
+    contacts: ContactPoints | None = None,
+    with_soundings: bool = True,
+) -> xr.Dataset:
+    """Grid soundings into square cells of a projected CRS: depth, its uncertainty, S-44 order.
+
+    The soundings' local positions are carried into ``crs`` (the UTM zone
+    of the log's origin by default) through the local frame's mapping
+    (:mod:`graphslam.backend.georef`), their horizontal covariances by the
+    mapping's Jacobian; the grid's cells are squares of ``cell_m`` in that
+    CRS, their edges on multiples of ``cell_m``.
+
+    In each cell: depth = inverse-variance weighted mean of the soundings'
+    depths (weights 1/σ_z², σ_z² floored at (1 mm)²); uncertainty (1σ) =
+    √(σ_mean² + s²), s² the weighted spread of the depths about the mean
+    (seabed relief within the cell and errors the propagation missed) and
+    σ_mean the propagated σ of the mean: with ``errors_correlated`` (the
+    default) the weighted mean of the soundings' σ, because the dominant
+    terms — sonar position and SSP — are shared by the soundings of a
+    cell; otherwise 1/√Σw (independent errors; optimistic). The horizontal
+    covariance of the cell is the matching combination of the soundings'
+    2×2 covariances. A cell holding any sounding without a finite
+    covariance gets the plain mean and NaN uncertainties (it meets no
+    order). The S-44 order is :func:`graphslam.backend.s44.order_met` of
+    (depth, uncertainty, horizontal covariance); the 95 % figures are TVU =
+    1.96 σ and THU = 2.45 √λ_max (:func:`graphslam.backend.s44.horizontal_95_m`).
+
+    Parameters
+    ----------
+    soundings : Soundings
+        From :func:`soundings`; rows with a NaN position are skipped.
+    cell_m : float, default 25
+        Cell size (m).
+    bounds : (x_min, x_max, y_min, y_max), optional
+        Grid edges (m, in ``crs``; in the local frame when ``crs`` is None).
+        Default: the valid soundings' extent snapped outwards to multiples
+        of ``cell_m``. Soundings outside are dropped
+        (``dataset.attrs["n_soundings_outside"]``).
+    errors_correlated : bool, default True
+        How the soundings' uncertainties combine in a cell (see above).
+    orders : tuple of str, default ("special", "1a", "2")
+        S-44 orders to label, strictest first.
+    crs : "utm", CRS spec or None, default "utm"
+        :func:`chart_georeference`. None grids in the local frame (x east,
+        y north of the origin), with 1-D ``lat(y)``, ``lon(x)`` when the
+        origin is known (exact there: the frame's mapping is separable).
+    contacts : ContactPoints, optional
+        Estimated contacts, written as point features (dimension
+        ``contact``) with their 95 % error ellipses.
+    with_soundings : bool, default True
+        Also carry the valid soundings (dimension ``sounding``): position,
+        depth, per-sounding TVU / THU, ping and beam, what
+        :mod:`graphslam.backend.export` writes as CSV.
+
+    Returns
+    -------
+    xarray.Dataset
+        Dimensions (y, x), cell centres increasing. Cell variables
+        ``depth`` (m, positive down, NaN without soundings),
+        ``depth_uncertainty`` (1σ, m), ``horizontal_uncertainty`` (1σ along
+        the error ellipse's major axis, m), ``tvu_95`` and ``thu_95`` (m,
+        95 %), ``n_soundings`` and ``s44_order`` (int8 CF flags), each with
+        ``grid_mapping = "crs"`` when georeferenced. Coordinates ``x``, ``y``
+        (m, CRS easting / northing) and ``lat(y, x)``, ``lon(y, x)`` of the
+        cell centres (WGS 84); the scalar ``crs`` holds the CF grid mapping
+        (``crs_wkt``, the vertical CRS in ``vertical_crs_wkt``). With
+        soundings: ``sounding_*`` over ``sounding``; with contacts:
+        ``contact_*`` over ``contact``. Global attributes
+        ``Conventions="CF-1.8"``, ``title``, ``history``, the provenance and
+        the frame (``origin_latitude_deg``, ``origin_longitude_deg``,
+        ``local_frame_proj``).
+
+    Raises
+    ------
+    ValueError
+        On a non-positive ``cell_m``, empty / inverted ``bounds``, a CRS
+        that is not projected in metres, or a CRS asked for without origin.
+    """
+    geo = chart_georeference(soundings, crs)
+    g = _grid(soundings, geo, cell_m=cell_m, bounds=bounds, errors_correlated=errors_correlated)
+    nx, ny = g.nx, g.ny
+    has = g.count > 0
     flag_values, flag_meanings, codes = _flag_table(tuple(orders))
-    labels = s44.order_met(mean, uncertainty, cell_h, orders=tuple(orders))
-    flags = np.full(n_cells, _NO_SOUNDINGS, dtype=np.int8)
+    labels = s44.order_met(g.mean, g.uncertainty, g.cell_h, orders=tuple(orders))
+    flags = np.full(nx * ny, _NO_SOUNDINGS, dtype=np.int8)
     for name, code in codes.items():
         flags[has & (labels == name)] = code
-    h_sigma = s44.horizontal_95_m(cell_h) / s44.HORIZONTAL_95_FACTOR
+    thu95 = s44.horizontal_95_m(g.cell_h)
+    h_sigma = thu95 / s44.HORIZONTAL_95_FACTOR
 
-    x = x0 + (np.arange(nx) + 0.5) * cell_m
-    y = y0 + (np.arange(ny) + 0.5) * cell_m
+    x = g.x0 + (np.arange(nx) + 0.5) * cell_m
+    y = g.y0 + (np.arange(ny) + 0.5) * cell_m
 
     def grid(values):
         return values.reshape(ny, nx)
 
     dims = ("y", "x")
     method = soundings.method or "unknown"
+    depth_attrs = {
+        **_depth_names(None if geo is None else geo.vertical),
+        "long_name": "inverse-variance weighted mean sounding depth",
+        "units": "m",
+        "positive": "down",
+        "ancillary_variables": "depth_uncertainty tvu_95 thu_95 n_soundings s44_order",
+    }
+    cells = {
+        "depth": (dims, grid(g.mean), depth_attrs),
+        "depth_uncertainty": (
+            dims,
+            grid(g.uncertainty),
+            {
+                "long_name": "1-sigma uncertainty of the cell depth (propagated and spread)",
+                "units": "m",
+                "combination": "correlated" if errors_correlated else "independent",
+            },
+        ),
+        "horizontal_uncertainty": (
+            dims,
+            grid(h_sigma),
+            {
+                "long_name": "1-sigma horizontal uncertainty along the error ellipse's major axis",
+                "units": "m",
+            },
+        ),
+        "tvu_95": (
+            dims,
+            grid(s44.vertical_95_m(g.uncertainty)),
+            {
+                "long_name": "total vertical uncertainty at 95 % confidence (1.96 sigma)",
+                "units": "m",
+            },
+        ),
+        "thu_95": (
+            dims,
+            grid(thu95),
+            {
+                "long_name": "total horizontal uncertainty at 95 % confidence "
+                "(2.45 sigma of the error ellipse's major axis)",
+                "units": "m",
+            },
+        ),
+        "n_soundings": (
+            dims,
+            grid(g.count.astype(np.int32)),
+            {
+                "long_name": "number of soundings in the cell",
+                "units": "1",
+            },
+        ),
+        "s44_order": (
+            dims,
+            grid(flags),
+            {
+                "long_name": "strictest IHO S-44 order met at 95 % confidence",
+                "flag_values": flag_values,
+                "flag_meanings": " ".join(flag_meanings),
+                "comment": "TVU = 1.96 depth_uncertainty, THU = 2.45 horizontal_uncertainty; "
+                "orders checked: " + ", ".join(orders),
+            },
+        ),
+    }
+    if geo is None:
+        x_name = "easting of the cell centre in the local level frame"
+        y_name = "northing of the cell centre in the local level frame"
+        comment = "local level frame: x east, y north (m); depth positive down"
+    else:
+        for _, _, attrs in cells.values():
+            attrs["grid_mapping"] = GRID_MAPPING
+        x_name = f"easting of the cell centre ({geo.crs.name})"
+        y_name = f"northing of the cell centre ({geo.crs.name})"
+        comment = (
+            f"x, y: {geo.crs.name}; depth positive down below {geo.vertical.name}; local frame "
+            f"mapped to WGS 84 by {geo.frame.proj_string}"
+        )
     ds = xr.Dataset(
-        data_vars={
-            "depth": (
-                dims,
-                grid(mean),
-                {
-                    "standard_name": "sea_floor_depth_below_sea_surface",
-                    "long_name": "inverse-variance weighted mean sounding depth",
-                    "units": "m",
-                    "positive": "down",
-                    "ancillary_variables": "depth_uncertainty n_soundings s44_order",
-                },
-            ),
-            "depth_uncertainty": (
-                dims,
-                grid(uncertainty),
-                {
-                    "standard_name": "sea_floor_depth_below_sea_surface standard_error",
-                    "long_name": "1-sigma uncertainty of the cell depth (propagated and spread)",
-                    "units": "m",
-                    "combination": "correlated" if errors_correlated else "independent",
-                },
-            ),
-            "horizontal_uncertainty": (
-                dims,
-                grid(h_sigma),
-                {
-                    "long_name": "1-sigma horizontal uncertainty along the error ellipse's "
-                    "major axis",
-                    "units": "m",
-                },
-            ),
-            "n_soundings": (
-                dims,
-                grid(count.astype(np.int32)),
-                {
-                    "standard_name": "sea_floor_depth_below_sea_surface number_of_observations",
-                    "long_name": "number of soundings in the cell",
-                    "units": "1",
-                },
-            ),
-            "s44_order": (
-                dims,
-                grid(flags),
-                {
-                    "long_name": "strictest IHO S-44 order met at 95 % confidence",
-                    "flag_values": flag_values,
-                    "flag_meanings": " ".join(flag_meanings),
-                    "comment": "TVU = 1.96 depth_uncertainty, THU = 2.45 horizontal_uncertainty; "
-                    "orders checked: " + ", ".join(orders),
-                },
-            ),
-        },
+        data_vars=cells,
         coords={
             "x": (
                 "x",
                 x,
                 {
                     "standard_name": "projection_x_coordinate",
-                    "long_name": "easting of the cell centre in the local level frame",
+                    "long_name": x_name,
                     "units": "m",
                     "axis": "X",
                 },
@@ -624,7 +888,7 @@ def grid_chart(
                 y,
                 {
                     "standard_name": "projection_y_coordinate",
-                    "long_name": "northing of the cell centre in the local level frame",
+                    "long_name": y_name,
                     "units": "m",
                     "axis": "Y",
                 },
@@ -634,39 +898,195 @@ def grid_chart(
             "Conventions": "CF-1.8",
             "title": f"Corrected multi-ping bathymetric chart ({method})",
             "history": f"{datetime.now(UTC).strftime('%Y-%m-%dT%H:%M:%SZ')} "
-            f"graphslam.backend.chart.grid_chart: {int(count.sum())} soundings, "
+            f"graphslam.backend.chart.grid_chart: {int(g.count.sum())} soundings, "
             f"cell {cell_m:g} m",
             "source": f"fan cells re-inverted with the SSP and track of estimator '{method}'",
             "references": "IHO S-44 Standards for Hydrographic Surveys, Edition 6.0.0 (2020)",
-            "comment": "local level frame: x east, y north (m); depth positive down",
+            "comment": comment,
+            "method": method,
             "cell_size_m": float(cell_m),
-            "n_soundings_outside": n_outside,
+            "n_soundings_outside": g.n_outside,
         },
     )
     lat0, lon0 = soundings.origin_latitude_deg, soundings.origin_longitude_deg
-    if np.isfinite(lat0) and np.isfinite(lon0):
-        m_per_deg = EARTH_RADIUS_M * math.pi / 180.0
+    if geo is not None:
+        xx, yy = np.meshgrid(x, y)
+        lat, lon = geo.geographic_of_projected(xx, yy)
         ds = ds.assign_coords(
-            lat=(
-                "y",
-                lat0 + y / m_per_deg,
-                {"standard_name": "latitude", "units": "degrees_north", "long_name": "latitude"},
-            ),
-            lon=(
-                "x",
-                lon0 + x / (m_per_deg * math.cos(math.radians(lat0))),
-                {
-                    "standard_name": "longitude",
-                    "units": "degrees_east",
-                    "long_name": "longitude",
-                },
-            ),
+            lat=(dims, lat, _LAT_ATTRS),
+            lon=(dims, lon, _LON_ATTRS),
         )
-        ds.attrs["comment"] += (
-            f"; lat/lon by an equirectangular mapping on a sphere of radius {EARTH_RADIUS_M} m "
-            f"about the origin {lat0} N, {lon0} E with the scale of its parallel"
+        ds[GRID_MAPPING] = ((), np.int32(0), _grid_mapping_attrs(geo))
+        ds.attrs.update(
+            origin_latitude_deg=geo.frame.origin_latitude_deg,
+            origin_longitude_deg=geo.frame.origin_longitude_deg,
+            local_frame_proj=geo.frame.proj_string,
+            crs_name=geo.crs.name,
+            vertical_crs_name=geo.vertical.name,
+            geospatial_lat_min=float(np.min(lat)),
+            geospatial_lat_max=float(np.max(lat)),
+            geospatial_lon_min=float(np.min(lon)),
+            geospatial_lon_max=float(np.max(lon)),
         )
+    elif np.isfinite(lat0) and np.isfinite(lon0):
+        frame = LocalFrame(origin_latitude_deg=lat0, origin_longitude_deg=lon0)
+        lat, _ = frame.geographic(np.zeros_like(y), y)
+        _, lon = frame.geographic(x, np.zeros_like(x))
+        ds = ds.assign_coords(lat=("y", lat, _LAT_ATTRS), lon=("x", lon, _LON_ATTRS))
+        ds.attrs.update(
+            origin_latitude_deg=lat0,
+            origin_longitude_deg=lon0,
+            local_frame_proj=frame.proj_string,
+        )
+        ds.attrs["comment"] += f"; lat/lon by the local frame's mapping {frame.proj_string}"
+    if with_soundings:
+        ds = ds.merge(_sounding_table(soundings, g, geo))
+    if contacts is not None:
+        ds = ds.merge(_contact_table(contacts, geo, soundings))
     return ds
+
+
+_LAT_ATTRS = {"standard_name": "latitude", "units": "degrees_north", "long_name": "latitude"}
+_LON_ATTRS = {"standard_name": "longitude", "units": "degrees_east", "long_name": "longitude"}
+
+
+def _grid_mapping_attrs(geo: Georeference) -> dict:
+    attrs = dict(geo.crs.to_cf())
+    wkt = geo.crs.to_wkt()
+    attrs["crs_wkt"] = wkt
+    attrs["spatial_ref"] = wkt  # what GDAL's netCDF driver reads
+    attrs["vertical_crs_wkt"] = geo.vertical.to_wkt()
+    attrs["vertical_crs_name"] = geo.vertical.name
+    if geo.crs.to_epsg() is not None:
+        attrs["epsg_code"] = f"EPSG:{geo.crs.to_epsg()}"
+    if geo.vertical.to_epsg() is not None:
+        attrs["vertical_epsg_code"] = f"EPSG:{geo.vertical.to_epsg()}"
+    return attrs
+
+
+def _sounding_table(soundings: Soundings, g: _Grid, geo: Georeference | None) -> xr.Dataset:
+    """The valid soundings as a point table (dimension ``sounding``)."""
+    ok = np.flatnonzero(soundings.valid)
+    dim = "sounding"
+    cov = g.cov_m2[ok]
+    frame = "local frame" if geo is None else geo.crs.name
+    data = {
+        "sounding_x": (dim, g.x_m[ok], {"long_name": f"sounding easting ({frame})", "units": "m"}),
+        "sounding_y": (dim, g.y_m[ok], {"long_name": f"sounding northing ({frame})", "units": "m"}),
+        "sounding_depth": (
+            dim,
+            soundings.depth_m[ok],
+            {"long_name": "sounding depth", "units": "m", "positive": "down"},
+        ),
+        "sounding_tvu_95": (
+            dim,
+            s44.vertical_95_m(np.sqrt(cov[:, 2, 2])),
+            {"long_name": "sounding total vertical uncertainty, 95 % (1.96 sigma)", "units": "m"},
+        ),
+        "sounding_thu_95": (
+            dim,
+            s44.horizontal_95_m(cov[:, :2, :2]),
+            {
+                "long_name": "sounding total horizontal uncertainty, 95 % "
+                "(2.45 sigma of the major axis)",
+                "units": "m",
+            },
+        ),
+        "sounding_ping": (dim, soundings.ping_index[ok], {"long_name": "ping index", "units": "1"}),
+        "sounding_beam": (
+            dim,
+            soundings.beam_index[ok],
+            {"long_name": "fan cell index within its ping (fan-table order)", "units": "1"},
+        ),
+        "sounding_fan_index": (
+            dim,
+            soundings.fan_index[ok],
+            {"long_name": "row of the mission log's fan table", "units": "1"},
+        ),
+    }
+    coords = {}
+    latlon = _geographic(geo, soundings, g.x_m[ok], g.y_m[ok])
+    if latlon is not None:
+        coords = {
+            "sounding_lat": (dim, latlon[0], _LAT_ATTRS),
+            "sounding_lon": (dim, latlon[1], _LON_ATTRS),
+        }
+    return xr.Dataset(data, coords=coords)
+
+
+def _geographic(geo: Georeference | None, soundings: Soundings, x, y):
+    """(lat, lon) of chart-frame positions, or None when the frame's origin is unknown."""
+    if geo is not None:
+        return geo.geographic_of_projected(x, y)
+    lat0, lon0 = soundings.origin_latitude_deg, soundings.origin_longitude_deg
+    if not (np.isfinite(lat0) and np.isfinite(lon0)):
+        return None
+    return LocalFrame(origin_latitude_deg=lat0, origin_longitude_deg=lon0).geographic(x, y)
+
+
+def _contact_table(
+    contacts: ContactPoints, geo: Georeference | None, soundings: Soundings
+) -> xr.Dataset:
+    """Contacts as points with 95 % error ellipses (dimension ``contact``)."""
+    dim = "contact"
+    e, n = contacts.position_m[:, 0], contacts.position_m[:, 1]
+    if geo is None:
+        x, y, cov = e, n, contacts.cov_m2
+        frame = "local frame"
+    else:
+        x, y = geo.projected(e, n)
+        cov = geo.covariance(e, n, contacts.cov_m2)
+        frame = geo.crs.name
+    major, minor, azimuth = _ellipse_95(cov[:, :2, :2])
+    data = {
+        "contact_id": (dim, contacts.contact_id, {"long_name": "contact identifier", "units": "1"}),
+        "contact_x": (dim, x, {"long_name": f"contact easting ({frame})", "units": "m"}),
+        "contact_y": (dim, y, {"long_name": f"contact northing ({frame})", "units": "m"}),
+        "contact_depth": (
+            dim,
+            contacts.position_m[:, 2],
+            {"long_name": "contact depth", "units": "m", "positive": "down"},
+        ),
+        "contact_tvu_95": (
+            dim,
+            s44.vertical_95_m(np.sqrt(cov[:, 2, 2])),
+            {"long_name": "contact depth uncertainty, 95 % (1.96 sigma)", "units": "m"},
+        ),
+        "contact_cov_xx": (dim, cov[:, 0, 0], {"long_name": "contact x variance", "units": "m2"}),
+        "contact_cov_xy": (
+            dim,
+            cov[:, 0, 1],
+            {"long_name": "contact x-y covariance", "units": "m2"},
+        ),
+        "contact_cov_yy": (dim, cov[:, 1, 1], {"long_name": "contact y variance", "units": "m2"}),
+        "contact_ellipse_major_95": (
+            dim,
+            major,
+            {"long_name": "semi-major axis of the 95 % horizontal error ellipse", "units": "m"},
+        ),
+        "contact_ellipse_minor_95": (
+            dim,
+            minor,
+            {"long_name": "semi-minor axis of the 95 % horizontal error ellipse", "units": "m"},
+        ),
+        "contact_ellipse_azimuth": (
+            dim,
+            azimuth,
+            {
+                "long_name": f"azimuth of the ellipse's major axis, clockwise from the y "
+                f"axis of {frame} (grid north)",
+                "units": "degree",
+            },
+        ),
+    }
+    coords = {}
+    latlon = _geographic(geo, soundings, x, y)
+    if latlon is not None:
+        coords = {
+            "contact_lat": (dim, latlon[0], _LAT_ATTRS),
+            "contact_lon": (dim, latlon[1], _LON_ATTRS),
+        }
+    return xr.Dataset(data, coords=coords)
 
 
 def write_chart(ds: xr.Dataset, path) -> Path:
@@ -764,10 +1184,109 @@ def sounding_errors(log: MissionLog, soundings: Soundings) -> SoundingErrors:
     )
 
 
-def chart_error_summary(
-    log: MissionLog, soundings: Soundings, *, orders: tuple[str, ...] = s44.DEFAULT_ORDERS
+#: 95 % quantile of χ² with 2 degrees of freedom, -2 ln 0.05: the exact 95 % error ellipse.
+CHI2_2DOF_95 = -2.0 * math.log(0.05)
+
+
+def chart_calibration(
+    log: MissionLog,
+    soundings: Soundings,
+    *,
+    cell_m: float = 25.0,
+    crs="utm",
+    errors_correlated: bool = True,
 ) -> dict[str, float]:
-    """Summary of the sounding errors against truth.
+    """How often the truth lies inside the chart's claimed 95 % uncertainties.
+
+    Soundings and the true seabed point of each fan cell are carried into
+    the chart's CRS (:func:`chart_georeference`), and the chart gridded as
+    :func:`grid_chart` does. A sounding is covered vertically when
+    |e_z| <= TVU = 1.96 σ_z, horizontally when |e_h| <= THU =
+    2.45 √λ_max (the radius the chart claims, conservative for an elongated
+    ellipse) and by its ellipse when e_hᵀ Σ⁻¹ e_h <= χ²₂(0.95) = 5.99 (the
+    exact 95 % region). A cell's error is the weighted mean of its
+    soundings' errors with the weights of its depth (the cell against the
+    truth of the same footprint); covered when within the cell's TVU / THU.
+    A calibrated chart covers 95 %; more is conservative, less optimistic.
+
+    Returns
+    -------
+    dict
+        ``chart_sounding_tvu_coverage``, ``chart_sounding_thu_coverage``,
+        ``chart_sounding_ellipse_coverage`` over the valid soundings with a
+        finite covariance (``chart_sounding_n_scored``);
+        ``chart_cell_tvu_coverage``, ``chart_cell_thu_coverage`` over the
+        cells with a finite uncertainty (``chart_cell_n_scored``). NaN when
+        nothing is scored.
+
+    Raises
+    ------
+    ValueError
+        As :func:`sounding_errors`, and for a bad ``cell_m`` or ``crs``.
+    """
+    truth = log.truth
+    if truth is None:
+        raise ValueError("chart: the log has no truth to measure chart calibration against")
+    sounding_errors(log, soundings)  # checks the truth covers the soundings
+    geo = chart_georeference(soundings, crs)
+    g = _grid(soundings, geo, cell_m=cell_m, bounds=None, errors_correlated=errors_correlated)
+    idx = soundings.fan_index
+    t_e, t_n = truth.fan_east_m[idx], truth.fan_north_m[idx]
+    t_x, t_y = (t_e, t_n) if geo is None else geo.projected(t_e, t_n)
+    err = np.stack([g.x_m - t_x, g.y_m - t_y, soundings.depth_m - truth.fan_depth_m[idx]], -1)
+    cov = g.cov_m2
+    ok = soundings.valid & np.all(np.isfinite(cov.reshape(len(soundings), -1)), axis=1)
+    nan = float("nan")
+    out = {"chart_sounding_n_scored": float(np.count_nonzero(ok))}
+    if np.any(ok):
+        e, c = err[ok], cov[ok]
+        out["chart_sounding_tvu_coverage"] = float(
+            np.mean(np.abs(e[:, 2]) <= s44.vertical_95_m(np.sqrt(c[:, 2, 2])))
+        )
+        out["chart_sounding_thu_coverage"] = float(
+            np.mean(np.hypot(e[:, 0], e[:, 1]) <= s44.horizontal_95_m(c[:, :2, :2]))
+        )
+        h = c[:, :2, :2] + _MIN_VARIANCE_M2 * np.eye(2)
+        d2 = np.einsum("ni,ni->n", e[:, :2], np.linalg.solve(h, e[:, :2, None])[..., 0])
+        out["chart_sounding_ellipse_coverage"] = float(np.mean(d2 <= CHI2_2DOF_95))
+    else:
+        out.update(
+            chart_sounding_tvu_coverage=nan,
+            chart_sounding_thu_coverage=nan,
+            chart_sounding_ellipse_coverage=nan,
+        )
+    n_cells = g.nx * g.ny
+    cell_err = np.stack(
+        [
+            np.bincount(g.cell, weights=g.weight * err[g.rows, k], minlength=n_cells)
+            for k in range(3)
+        ],
+        axis=-1,
+    )
+    scored = (g.count > 0) & np.isfinite(g.uncertainty) & np.all(np.isfinite(g.cell_h), (1, 2))
+    out["chart_cell_n_scored"] = float(np.count_nonzero(scored))
+    if np.any(scored):
+        ce = cell_err[scored]
+        out["chart_cell_tvu_coverage"] = float(
+            np.mean(np.abs(ce[:, 2]) <= s44.vertical_95_m(g.uncertainty[scored]))
+        )
+        out["chart_cell_thu_coverage"] = float(
+            np.mean(np.hypot(ce[:, 0], ce[:, 1]) <= s44.horizontal_95_m(g.cell_h[scored]))
+        )
+    else:
+        out.update(chart_cell_tvu_coverage=nan, chart_cell_thu_coverage=nan)
+    return out
+
+
+def chart_error_summary(
+    log: MissionLog,
+    soundings: Soundings,
+    *,
+    orders: tuple[str, ...] = s44.DEFAULT_ORDERS,
+    cell_m: float = 25.0,
+    crs="utm",
+) -> dict[str, float]:
+    """Summary of the sounding errors against truth, and the chart's calibration.
 
     Returns
     -------
@@ -782,7 +1301,8 @@ def chart_error_summary(
         per order o, ``chart_fraction_within_tvu_<o>`` and
         ``chart_fraction_within_thu_<o>``: the fraction of valid soundings
         whose \\|vertical\\| (horizontal) error lies within TVU(d) (THU(d))
-        at the true depth d.
+        at the true depth d; and :func:`chart_calibration`'s coverages of
+        the claimed 95 % uncertainties (chart of ``cell_m`` in ``crs``).
     """
     err = sounding_errors(log, soundings)
     ok = soundings.valid
@@ -804,6 +1324,15 @@ def chart_error_summary(
         for o in orders:
             out[f"chart_fraction_within_tvu_{o}"] = nan
             out[f"chart_fraction_within_thu_{o}"] = nan
+        out.update(
+            chart_sounding_n_scored=0.0,
+            chart_sounding_tvu_coverage=nan,
+            chart_sounding_thu_coverage=nan,
+            chart_sounding_ellipse_coverage=nan,
+            chart_cell_n_scored=0.0,
+            chart_cell_tvu_coverage=nan,
+            chart_cell_thu_coverage=nan,
+        )
         return out
     out["chart_horizontal_rms_m"] = float(np.sqrt(np.mean(h**2)))
     out["chart_horizontal_p95_m"] = float(np.percentile(h, 95.0))
@@ -816,4 +1345,5 @@ def chart_error_summary(
     for o in orders:
         out[f"chart_fraction_within_tvu_{o}"] = float(np.mean(np.abs(v) <= s44.tvu_m(o, d)))
         out[f"chart_fraction_within_thu_{o}"] = float(np.mean(h <= s44.thu_m(o, d)))
+    out.update(chart_calibration(log, soundings, cell_m=cell_m, crs=crs))
     return out
