@@ -69,6 +69,8 @@ SOUNDINGS_COLUMNS = (
 # Vertices of each ellipse polygon in the GeoJSON (closing vertex not counted).
 _ELLIPSE_VERTICES = 72
 
+WGS84_EPSG = 4326
+
 
 # ---------------------------------------------------------------------------
 # reading the chart back
@@ -167,6 +169,70 @@ def chart_transform(ds: xr.Dataset) -> Affine:
                 f"{cell:g} m (steps {steps.min():g} to {steps.max():g} m)"
             )
     return Affine(cell, 0.0, x[0] - 0.5 * cell, 0.0, -cell, y[-1] + 0.5 * cell)
+
+
+def is_georeferenced(ds: xr.Dataset) -> bool:
+    """Whether the chart carries a grid mapping (a projected CRS) rather than the local frame."""
+    return GRID_MAPPING in ds.variables
+
+
+def cell_corners_geographic(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """(latitude, longitude) of the cell corners (WGS 84, degrees), each shape (ny + 1, nx + 1).
+
+    The cells are squares in the chart's CRS; their corners in latitude
+    and longitude make the quadrilaterals to draw them on a geographic map.
+    Rows run south to north and columns west to east, as the chart's ``y``
+    and ``x``: corner [j, i] is the south-west corner of cell [j, i].
+    """
+    t = chart_transform(ds)
+    ny, nx = ds["depth"].shape
+    cols, rows = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1))
+    x = t.c + cols * t.a
+    y = (t.f + ny * t.e) - rows * t.e  # south edge, then northwards
+    to_wgs84 = pyproj.Transformer.from_crs(chart_crs(ds), WGS84_EPSG, always_xy=True)
+    lon, lat = to_wgs84.transform(x, y)
+    return np.asarray(lat), np.asarray(lon)
+
+
+def contact_ellipses(ds: xr.Dataset, *, n_vertices: int = 72) -> np.ndarray:
+    """The contacts' 95 % horizontal error ellipses as closed rings (lon, lat), degrees.
+
+    Each ellipse is drawn in the chart's CRS (semi-axes and azimuth of the
+    ``contact_ellipse_*`` variables) and its vertices mapped to WGS 84; the
+    ring turns counter-clockwise (RFC 7946) and repeats its first vertex.
+
+    Returns
+    -------
+    ndarray, shape (J, n_vertices + 1, 2)
+        NaN for a contact whose covariance is unknown.
+    """
+    _require(
+        ds,
+        [
+            "contact_x",
+            "contact_y",
+            "contact_ellipse_major_95",
+            "contact_ellipse_minor_95",
+            "contact_ellipse_azimuth",
+        ],
+        "contact ellipses",
+    )
+    x = np.asarray(ds["contact_x"].values, dtype=float)[:, None]
+    y = np.asarray(ds["contact_y"].values, dtype=float)[:, None]
+    major = np.asarray(ds["contact_ellipse_major_95"].values, dtype=float)[:, None]
+    minor = np.asarray(ds["contact_ellipse_minor_95"].values, dtype=float)[:, None]
+    az = np.radians(np.asarray(ds["contact_ellipse_azimuth"].values, dtype=float))[:, None]
+    t = np.linspace(0.0, 2.0 * math.pi, n_vertices, endpoint=False)[None, :]
+    t = np.concatenate([t, t[:, :1]], axis=1)
+    # Major axis u = (sin az, cos az) in (x, y); minor v = (-cos az, sin az): u × v = +1,
+    # so increasing t runs counter-clockwise.
+    px = x + major * np.cos(t) * np.sin(az) - minor * np.sin(t) * np.cos(az)
+    py = y + major * np.cos(t) * np.cos(az) + minor * np.sin(t) * np.sin(az)
+    to_wgs84 = pyproj.Transformer.from_crs(chart_crs(ds), WGS84_EPSG, always_xy=True)
+    lon, lat = to_wgs84.transform(px, py)
+    rings = np.stack([np.asarray(lon), np.asarray(lat)], axis=-1)
+    rings[~np.isfinite(rings).all(axis=(1, 2))] = np.nan
+    return rings
 
 
 def _north_up(ds: xr.Dataset, name: str) -> np.ndarray:
@@ -348,19 +414,6 @@ def write_soundings_csv(ds: xr.Dataset, path) -> Path:
     return path
 
 
-def _ellipse_ring(geo: pyproj.Transformer, x, y, major, minor, azimuth_deg) -> list:
-    """A closed, counter-clockwise ring [lon, lat] of a 95 % ellipse drawn in the CRS."""
-    t = np.linspace(0.0, 2.0 * math.pi, _ELLIPSE_VERTICES, endpoint=False)
-    az = math.radians(azimuth_deg)
-    u = np.array([math.sin(az), math.cos(az)])  # major axis (x, y)
-    v = np.array([-math.cos(az), math.sin(az)])  # minor axis, u × v = +1: counter-clockwise
-    px = x + major * np.cos(t) * u[0] + minor * np.sin(t) * v[0]
-    py = y + major * np.cos(t) * u[1] + minor * np.sin(t) * v[1]
-    lon, lat = geo.transform(px, py)
-    ring = [[round(float(a), 9), round(float(b), 9)] for a, b in zip(lon, lat, strict=True)]
-    return [*ring, ring[0]]
-
-
 def _number(value) -> float | None:
     v = float(value)
     return v if math.isfinite(v) else None
@@ -394,7 +447,7 @@ def write_contacts_geojson(ds: xr.Dataset, path) -> Path:
     )
     _require(ds, names, "contacts GeoJSON")
     crs = chart_crs(ds)
-    to_wgs84 = pyproj.Transformer.from_crs(crs, pyproj.CRS.from_epsg(4326), always_xy=True)
+    rings = contact_ellipses(ds, n_vertices=_ELLIPSE_VERTICES)
     col = {name: np.asarray(ds[name].values) for name in names}
     features = []
     for j in range(col["contact_id"].size):
@@ -423,15 +476,8 @@ def write_contacts_geojson(ds: xr.Dataset, path) -> Path:
                 "properties": props,
             }
         )
-        if all(math.isfinite(v) for v in (major, minor, azimuth)):
-            ring = _ellipse_ring(
-                to_wgs84,
-                float(col["contact_x"][j]),
-                float(col["contact_y"][j]),
-                major,
-                minor,
-                azimuth,
-            )
+        if np.isfinite(rings[j]).all():
+            ring = [[round(float(a), 9), round(float(b), 9)] for a, b in rings[j]]
             features.append(
                 {
                     "type": "Feature",

@@ -15,17 +15,21 @@ eigenrays traced by :mod:`graphslam.acoustics`.
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 import numpy as np
+import pyproj
 from matplotlib.colors import BoundaryNorm, ListedColormap
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import FuncFormatter, MaxNLocator
+from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
 from graphslam.acoustics.eigenray import eigenrays
 from graphslam.acoustics.raytrace import ray_path
 from graphslam.acoustics.ssp import SoundSpeedProfile
+from graphslam.backend.export import cell_corners_geographic, contact_ellipses, is_georeferenced
 from graphslam.backend.graph import choose_eof_group
 from graphslam.backend.metrics import CONTACT_MATCH_RADIUS_M, truth_estimate
 from graphslam.missionlog import MissionLog
@@ -443,6 +447,82 @@ def plot_eigenrays(
 # ---------------------------------------------------------------------------
 
 
+def _degrees_minutes(hemispheres: str):
+    """Tick formatter: 32°48.0′N, 78°54.0′W (degrees and decimal minutes)."""
+
+    def fmt(value, _pos=None):
+        hemi = hemispheres[0] if value >= 0 else hemispheres[1]
+        minutes = round(abs(value) * 60.0, 1)
+        deg, minute = divmod(minutes, 60.0)
+        return f"{int(deg)}°{minute:04.1f}′{hemi}"
+
+    return FuncFormatter(fmt)
+
+
+def _nice_length_m(span_m: float) -> float:
+    """1, 2 or 5 × 10^k m, about a fifth of ``span_m``."""
+    target = max(span_m / 5.0, 1e-3)
+    k = math.floor(math.log10(target))
+    return max((m * 10.0**k for m in (1.0, 2.0, 5.0) if m * 10.0**k <= target), default=10.0**k)
+
+
+def add_scale_bar(ax: Axes, latitude_deg: float, *, location: str = "lower left") -> float:
+    """A scale bar on a longitude/latitude map; returns its length (m).
+
+    The length is taken along the parallel ``latitude_deg`` on the WGS 84
+    ellipsoid (:class:`pyproj.Geod`), a round 1, 2 or 5 × 10^k m near a
+    fifth of the axes' width.
+    """
+    lon0, lon1 = ax.get_xlim()
+    geod = pyproj.Geod(ellps="WGS84")
+    m_per_deg = geod.inv(lon0, latitude_deg, lon0 + 1.0, latitude_deg)[2]
+    length = _nice_length_m(abs(lon1 - lon0) * m_per_deg)
+    label = f"{length / 1000.0:g} km" if length >= 1000.0 else f"{length:g} m"
+    bar = AnchoredSizeBar(
+        ax.transData,
+        length / m_per_deg,
+        label,
+        location,
+        pad=0.4,
+        frameon=True,
+        size_vertical=0.0,
+        sep=3,
+        borderpad=0.6,
+    )
+    ax.add_artist(bar)
+    return length
+
+
+def _draw_contacts(ax: Axes, chart: xr.Dataset, geographic: bool) -> None:
+    if "contact_id" not in chart or chart.sizes.get("contact", 0) == 0:
+        return
+    if geographic:
+        x = np.asarray(chart["contact_lon"].values, dtype=float)
+        y = np.asarray(chart["contact_lat"].values, dtype=float)
+        rings = contact_ellipses(chart)
+    else:
+        x = np.asarray(chart["contact_x"].values, dtype=float)
+        y = np.asarray(chart["contact_y"].values, dtype=float)
+        rings = _local_ellipses(chart)
+    for ring in rings:
+        if np.isfinite(ring).all():
+            ax.plot(ring[:, 0], ring[:, 1], color="tab:red", lw=0.9)
+    ax.plot(x, y, "+", color="tab:red", ms=7, mew=1.4, ls="none", label="contact (95 % ellipse)")
+
+
+def _local_ellipses(chart: xr.Dataset, n_vertices: int = 72) -> np.ndarray:
+    """95 % ellipses in the chart's own (local) x, y, shape (J, n + 1, 2)."""
+    t = np.linspace(0.0, 2.0 * math.pi, n_vertices + 1)[None, :]
+    az = np.radians(np.asarray(chart["contact_ellipse_azimuth"].values, dtype=float))[:, None]
+    a = np.asarray(chart["contact_ellipse_major_95"].values, dtype=float)[:, None]
+    b = np.asarray(chart["contact_ellipse_minor_95"].values, dtype=float)[:, None]
+    x = np.asarray(chart["contact_x"].values, dtype=float)[:, None]
+    y = np.asarray(chart["contact_y"].values, dtype=float)[:, None]
+    px = x + a * np.cos(t) * np.sin(az) - b * np.sin(t) * np.cos(az)
+    py = y + a * np.cos(t) * np.cos(az) + b * np.sin(t) * np.sin(az)
+    return np.stack([px, py], axis=-1)
+
+
 def plot_chart(
     chart: xr.Dataset,
     axes=None,
@@ -451,6 +531,13 @@ def plot_chart(
     depth_range_m: tuple[float, float] | None = None,
 ):
     """Gridded depth and the IHO S-44 order met per cell, side by side (plan view).
+
+    A georeferenced chart (one with a CF grid mapping) is drawn in
+    geographic coordinates: each cell as the quadrilateral of its corners'
+    longitudes and latitudes (:func:`graphslam.backend.export.cell_corners_geographic`),
+    ticks in degrees and minutes, the aspect of the mean latitude, a scale
+    bar (:func:`add_scale_bar`) and the contacts with their 95 % error
+    ellipses. A chart in the local frame is drawn in metres east / north.
 
     Parameters
     ----------
@@ -471,15 +558,20 @@ def plot_chart(
         deep map) and the order, one colour and one tick per flag meaning.
     """
     if axes is None:
-        _, axes = plt.subplots(1, 2, figsize=(12.0, 5.0), sharex=True, sharey=True)
+        # Not shared: an equal aspect with adjustable="datalim" cannot apply to shared axes.
+        _, axes = plt.subplots(1, 2, figsize=(13.0, 5.0), layout="constrained")
     axes = np.asarray(axes, dtype=object).ravel()
     ax_d, ax_o = axes[0], axes[1]
-    x, y = np.asarray(chart["x"].values), np.asarray(chart["y"].values)
+    geographic = is_georeferenced(chart)
+    if geographic:
+        lat, lon = cell_corners_geographic(chart)
+        x, y, shading = lon, lat, "flat"
+    else:
+        x, y = np.asarray(chart["x"].values), np.asarray(chart["y"].values)
+        shading = "nearest"
     depth = np.ma.masked_invalid(np.asarray(chart["depth"].values, dtype=float))
     vmin, vmax = depth_range_m if depth_range_m is not None else (None, None)
-    mesh = ax_d.pcolormesh(
-        x, y, depth, cmap=cmocean.cm.deep, shading="nearest", vmin=vmin, vmax=vmax
-    )
+    mesh = ax_d.pcolormesh(x, y, depth, cmap=cmocean.cm.deep, shading=shading, vmin=vmin, vmax=vmax)
     ax_d.figure.colorbar(mesh, ax=ax_d, label="depth (m)")
     order = chart["s44_order"]
     values = np.asarray(order.attrs["flag_values"], dtype=int)
@@ -488,17 +580,44 @@ def plot_chart(
     cmap = ListedColormap([palette[i % len(palette)] for i in range(values.size)])
     norm = BoundaryNorm(np.append(values, values[-1] + 1) - 0.5, cmap.N)
     flags = np.asarray(order.values, dtype=int)
-    mesh = ax_o.pcolormesh(x, y, flags, cmap=cmap, norm=norm, shading="nearest")
+    mesh = ax_o.pcolormesh(x, y, flags, cmap=cmap, norm=norm, shading=shading)
     bar = ax_o.figure.colorbar(mesh, ax=ax_o, ticks=values)
     bar.ax.set_yticklabels([m.replace("_", " ") for m in meanings])
     prefix = f"{title}: " if title else ""
     ax_d.set_title(f"{prefix}gridded depth", fontsize="medium")
     ax_o.set_title(f"{prefix}S-44 order met", fontsize="medium")
-    for ax in axes:
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.xaxis.set_major_locator(MaxNLocator(5))
-        ax.set_xlabel("east (m)")
-    ax_d.set_ylabel("north (m)")
+    if geographic:
+        mid_lat = float(np.nanmean(lat))
+        for ax in axes:
+            _draw_contacts(ax, chart, True)
+            ax.set_aspect(1.0 / math.cos(math.radians(mid_lat)), adjustable="datalim")
+            ax.xaxis.set_major_locator(MaxNLocator(4))
+            ax.yaxis.set_major_locator(MaxNLocator(5))
+            ax.xaxis.set_major_formatter(_degrees_minutes("EW"))
+            ax.yaxis.set_major_formatter(_degrees_minutes("NS"))
+            ax.set_xlabel("longitude")
+            ax.autoscale_view()
+            add_scale_bar(ax, mid_lat)
+        ax_d.set_ylabel("latitude")
+        crs = chart.attrs.get("crs_name", "")
+        if crs:
+            ax_o.text(
+                1.0,
+                -0.16,
+                f"grid: {crs}; ellipses 95 %",
+                transform=ax_o.transAxes,
+                ha="right",
+                va="top",
+                fontsize="x-small",
+                color="0.3",
+            )
+    else:
+        for ax in axes:
+            _draw_contacts(ax, chart, False)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.xaxis.set_major_locator(MaxNLocator(5))
+            ax.set_xlabel("east (m)")
+        ax_d.set_ylabel("north (m)")
     return axes
 
 
@@ -511,7 +630,7 @@ def plot_charts(charts: dict[str, xr.Dataset], axes=None):
     """
     n = max(len(charts), 1)
     if axes is None:
-        _, axes = plt.subplots(n, 2, figsize=(12.0, 4.5 * n), squeeze=False)
+        _, axes = plt.subplots(n, 2, figsize=(13.0, 4.5 * n), squeeze=False, layout="constrained")
     axes = np.asarray(axes, dtype=object).reshape(n, 2)
     depths = [np.asarray(c["depth"].values, dtype=float) for c in charts.values()]
     finite = np.concatenate([d[np.isfinite(d)] for d in depths]) if depths else np.zeros(0)
