@@ -31,20 +31,6 @@ def _linear(keys_and_matrices, rhs, sigmas) -> gtsam.LinearContainerFactor:
     return gtsam.LinearContainerFactor(factor, zero)
 
 
-def odometry_sigmas(dt_s: float, *, sigma_velocity_mps, sample_interval_s, sigma_rw) -> np.ndarray:
-    """1σ of the dead-reckoned displacement over ``dt_s`` (east, north, depth) (m).
-
-    White velocity noise σ_v on samples every Δt_s integrates to
-    σ_v √(Δt_s dt); a bias that random-walks at σ_rw inside the interval
-    adds σ_rw √(dt³/3) horizontally (the factor holds β constant over it).
-    """
-    white = np.asarray(sigma_velocity_mps, dtype=float) * np.sqrt(sample_interval_s * dt_s)
-    walk = float(sigma_rw) * np.sqrt(dt_s**3 / 3.0)
-    out = np.broadcast_to(white, (3,)).astype(float).copy()
-    out[:2] = np.hypot(out[:2], walk)
-    return np.maximum(out, 1e-6)
-
-
 def ins_odometry(k: int, dt_s: float, displacement_m, sigmas_m) -> gtsam.LinearContainerFactor:
     """X(k+1) - X(k) + [B(k); 0] dt = d: the INS displacement corrected by the bias.
 
@@ -73,9 +59,22 @@ def bias_prior(k: int, bias_mps, sigma_mps: float) -> gtsam.NonlinearFactor:
     )
 
 
-def nav_fix(k: int, east_m: float, north_m: float, sigma_m: float) -> gtsam.LinearContainerFactor:
-    """A horizontal position fix on X(k)."""
-    return _linear([(X(k), np.eye(3)[:2])], [east_m, north_m], [sigma_m, sigma_m])
+def nav_fix(
+    k: int, east_m: float, north_m: float, sigma_m: float, *, lead_s: float = 0.0
+) -> gtsam.LinearContainerFactor:
+    """A horizontal position fix on X(k): X(k)[:2] + B(k) lead = fix.
+
+    A fix taken ``lead_s`` before ping k (after it, negative) and carried to
+    the ping time by the logged velocity (``east_m``, ``north_m`` include
+    that displacement, which contains β lead): the bias term takes it out
+    (:class:`graphslam.missionlog.pings.FixSample`).
+    """
+    pick = np.eye(3)[:2]
+    if lead_s == 0.0:
+        return _linear([(X(k), pick)], [east_m, north_m], [sigma_m, sigma_m])
+    return _linear(
+        [(X(k), pick), (B(k), np.eye(2) * float(lead_s))], [east_m, north_m], [sigma_m, sigma_m]
+    )
 
 
 def depth_measurement(k: int, depth_m: float, sigma_m: float) -> gtsam.LinearContainerFactor:

@@ -567,10 +567,9 @@ def _parser() -> argparse.ArgumentParser:
     wfig.add_argument("--seed", type=int, default=0, metavar="N", help="world seed (default 0)")
     wfig.set_defaults(func=_cmd_world_figures)
 
-    methods_help = (
-        "comma-separated: dead-reckoning, isam2, fixed-lag, batch "
-        "(default: dead-reckoning,isam2,batch)"
-    )
+    from graphslam.baselines.contract import methods_help as _methods_help
+
+    methods_help = f"comma-separated method names ({_methods_help()}); default: %(default)s"
     run = sub.add_parser(
         "run",
         parents=[verbose],

@@ -1,4 +1,9 @@
-"""One contract, four estimators: one suite runs the smoother, the ABE EKF, the IMM, FastSLAM.
+"""One contract, seven estimators: one suite runs every method of the registry.
+
+Dead reckoning, the smoother online (iSAM2, fixed lag) and offline (batch),
+the ABE EKF, the IMM and FastSLAM; what a method cannot give by construction
+(dead reckoning has no contacts and no SSP estimate, the offline methods no
+latency per ping) is stated in :data:`NO_CONTACTS` and :data:`OFFLINE`.
 
 The log is the seed §4.1 navigation-correction preset (40 pings, one
 contact one mile ahead on the shelf-break slope, one fix at the start),
@@ -15,9 +20,15 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from graphslam.backend.graph import SmootherConfig
 from graphslam.baselines.contract import (
+    METHODS,
+    BatchSmoother,
+    DeadReckoning,
+    DeadReckoningConfig,
     Estimator,
+    FixedLagSmoother,
     Smoother,
     baseline_config,
+    estimator_for,
     make_estimator,
 )
 from graphslam.baselines.ekf import AbeEkf, EkfConfig
@@ -26,18 +37,34 @@ from graphslam.baselines.imm import Imm, ImmConfig
 from graphslam.scenarios.config import PRESET_DIR, parse_scenario
 
 CASES = {
+    "dead-reckoning": lambda: DeadReckoning(),
     "isam2": lambda: Smoother(SmootherConfig()),
+    "fixed-lag": lambda: FixedLagSmoother(SmootherConfig()),
+    "batch": lambda: BatchSmoother(SmootherConfig()),
     "abe-ekf": lambda: AbeEkf(EkfConfig()),
     "imm": lambda: Imm(ImmConfig()),
     "fastslam": lambda: FastSlam(FastSlamConfig(n_particles=30, seed=7)),
 }
 # One bad value per estimator: (config class, field, value).
 BAD = {
+    "dead-reckoning": (DeadReckoningConfig, "cast_index", 1.5),
     "isam2": (SmootherConfig, "n_eof_modes", 0),
+    "fixed-lag": (SmootherConfig, "fixed_lag_s", -1.0),
+    "batch": (SmootherConfig, "batch_iterations", 0),
     "abe-ekf": (EkfConfig, "accel_noise_mps2", -1.0),
     "imm": (ImmConfig, "stay_probability", 1.5),
     "fastslam": (FastSlamConfig, "n_particles", 0),
 }
+
+
+NO_CONTACTS = {"dead-reckoning"}  # no contacts, no SSP estimate (a historical cast)
+OFFLINE = {"dead-reckoning", "batch"}  # no latency per ping
+
+
+def test_the_suite_covers_the_registry():
+    assert sorted(CASES) == sorted(METHODS) == sorted(BAD)
+    for name in METHODS:
+        assert type(estimator_for(name)) is type(CASES[name]())
 
 
 @pytest.fixture(scope="module")
@@ -100,13 +127,20 @@ def test_returns_products_at_the_log_ping_times(name, log, results):
     assert_array_equal(est.time_s, log.pings.time_s)
     assert np.all(np.isfinite(est.position_m))
     assert np.all(np.isfinite(est.bias_mps))
-    assert est.contact_id.tolist() == [0]
-    assert np.all(np.isfinite(est.contact_m))
     assert est.ssp_speed_mps.shape == (1, est.ssp_depth_m.size)
     assert est.eof_coefficients.shape[0] == 1
-    assert est.eof_coefficients.shape[1] >= 1
-    assert np.all(np.isfinite(est.latency_s))
-    assert np.all(est.latency_s > 0)
+    if name in NO_CONTACTS:
+        assert est.contact_id.size == 0
+        assert est.eof_coefficients.shape[1] == 0
+    else:
+        assert est.contact_id.tolist() == [0]
+        assert np.all(np.isfinite(est.contact_m))
+        assert est.eof_coefficients.shape[1] >= 1
+    if name in OFFLINE:
+        assert np.all(np.isnan(est.latency_s))
+    else:
+        assert np.all(np.isfinite(est.latency_s))
+        assert np.all(est.latency_s > 0)
     assert calls == [1] * len(log.pings)
 
 
@@ -116,8 +150,9 @@ def test_covariances_are_symmetric_psd(name, results):
     _assert_psd(est.bias_cov, "bias")
     _assert_psd(est.contact_cov_m2, "contact")
     _assert_psd(est.eof_cov, "eof")
-    assert np.all(np.isfinite(est.ssp_sigma_mps))
-    assert np.all(est.ssp_sigma_mps >= 0)
+    if name not in NO_CONTACTS:
+        assert np.all(np.isfinite(est.ssp_sigma_mps))
+        assert np.all(est.ssp_sigma_mps >= 0)
 
 
 def test_reads_no_truth_and_is_deterministic(name, log, results):
@@ -138,10 +173,10 @@ def test_reads_no_truth_and_is_deterministic(name, log, results):
 
 
 def test_bad_config_names_the_field(name):
+    """Every config checks itself where it is made."""
     config_type, field, value = BAD[name]
-    build = Smoother if name == "isam2" else (lambda config: config)
     with pytest.raises(ValueError, match=field):
-        build(config_type(**{field: value}))
+        config_type(**{field: value})
 
 
 def test_errors_are_consistent_with_the_covariance(name, log, results):
@@ -151,6 +186,8 @@ def test_errors_are_consistent_with_the_covariance(name, log, results):
     err = est.position_m - _true_track(log, est.time_s)
     d2 = np.einsum("ki,kij,kj->k", err, np.linalg.inv(est.position_cov_m2), err)
     assert np.all(d2 < 16.27), d2
+    if name in NO_CONTACTS:
+        return
     truth = log.truth.contacts
     e = est.contact_m[0, :2] - [truth.east_m[0], truth.north_m[0]]
     assert np.hypot(*e) < 60.0
@@ -175,3 +212,29 @@ def test_make_estimator_and_shared_config():
     imm = baseline_config("imm", smoother)
     assert imm.ekf.n_eof_modes == 2
     assert imm.ekf.fix_resets_bias is False
+
+
+def test_a_fix_between_two_pings_is_applied_once_by_every_method(log):
+    """A fix at 8.4 s (pings at 7.5 and 9.0 s) belongs to the nearer ping alone, carried
+    there through the INS; every estimator applies each fix exactly once."""
+    from graphslam.missionlog.pings import ping_stream
+
+    text = (PRESET_DIR / "seed-4.1-nav-correction.toml").read_text()
+    text = text.replace("fix_times_s = [0.0]", "fix_times_s = [0.0, 8.4]")
+    text = text.replace("[sensors.fls]", "[sensors.fls]\nfan_n_bearings = 0\nfan_n_ranges = 0")
+    two = parse_scenario(text, source="seed-4.1-two-fixes.toml").simulate()
+    assert_allclose(two.pings.time_s[5:7], [7.5, 9.0])
+    assert_allclose(two.navfix.time_s, [0.0, 8.4])
+    stream = ping_stream(two, fix_window_s=SmootherConfig().fix_window_s)
+    owners = [(p.index, f.row) for p in stream for f in p.fixes]
+    assert owners == [(0, 0), (6, 1)]
+    fix = stream[6].fixes[0]
+    assert_allclose(fix.lead_s, 0.6, atol=1e-12)
+    ins = two.ins
+    v = np.array([np.interp(8.7, ins.time_s, ins.velocity_east_mps),
+                  np.interp(8.7, ins.time_s, ins.velocity_north_mps)])  # fmt: skip
+    assert_allclose(fix.ins_offset_m, 0.6 * v, rtol=1e-3)  # the vehicle moved 1.5 m
+    assert fix.sigma_m > fix.fix_sigma_m
+    for name in sorted(set(METHODS) - {"dead-reckoning"}):  # DR uses the first fix only
+        est = CASES[name]().estimate(two)
+        assert est.info["nav_fixes_applied"] == 2, name

@@ -12,7 +12,7 @@ import pytest
 from numpy.testing import assert_allclose
 from test_graph import TOML as GRAPH_TOML
 
-from graphslam.backend.metrics import dead_reckoning_estimate
+from graphslam.backend.dead_reckoning import dead_reckoning_estimate
 from graphslam.baselines.common import joseph_update
 from graphslam.baselines.ekf import (
     N_PLATFORM,
@@ -459,7 +459,7 @@ UNLABELLED = GRAPH_TOML.replace(
 def test_association_without_track_ids_starts_exactly_the_real_contacts(estimator):
     """No track ids, 0.5 false alarms per ping, the true profile: gating associates the
     detections, and only the two real contacts survive (false alarms are not confirmed)."""
-    from graphslam.baselines.common import NEW_CONTACT_ID
+    from graphslam.backend.association import NEW_CONTACT_ID
 
     log = parse_scenario(UNLABELLED, source="unlabelled.toml").simulate()
     assert np.all(log.detections.detection_id == -1)
@@ -474,12 +474,14 @@ def test_association_without_track_ids_starts_exactly_the_real_contacts(estimato
 
 
 def test_tentative_contacts_confirm_on_the_second_hit_and_forget_stale_ones():
-    from graphslam.baselines.common import TentativeContacts
+    from graphslam.backend.association import ConfirmationRule, TentativeContacts
 
-    t = TentativeContacts(radius_m=40.0, hits=2, window_pings=3)
-    assert not t.hit(0, np.array([500.0, 0.0, 100.0]))
-    assert not t.hit(0, np.array([0.0, 0.0, 100.0]))  # another place
-    assert t.hit(1, np.array([10.0, 5.0, 101.0]))  # confirms the second one
+    t = TentativeContacts(ConfirmationRule(radius_m=40.0, hits=2, window_pings=3))
+    assert t.hit(0, np.array([500.0, 0.0, 100.0])) is None
+    assert t.hit(0, np.array([0.0, 0.0, 100.0])) is None  # another place
+    confirmed = t.hit(1, np.array([10.0, 5.0, 101.0]))  # confirms the second one
+    assert confirmed is not None
+    assert_allclose(confirmed.point_m, [5.0, 2.5, 100.5])
     assert len(t.items) == 1
-    assert not t.hit(9, np.array([505.0, 0.0, 100.0]))  # the second went stale: starts anew
+    assert t.hit(9, np.array([505.0, 0.0, 100.0])) is None  # the first went stale: starts anew
     assert len(t.items) == 1

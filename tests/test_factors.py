@@ -13,6 +13,7 @@ from graphslam.acoustics.model import FlsArrival, SspModel, acoustic_error
 from graphslam.factors import linear
 from graphslam.factors.acoustic import FactorStats, acoustic_factor, velocimeter_factor
 from graphslam.factors.keys import A, B, L, X
+from graphslam.missionlog.pings import displacement_sigmas
 
 SUMMER = SoundSpeedProfile(
     depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
@@ -203,7 +204,7 @@ def test_velocimeter_factor():
 
 
 def test_ins_odometry_is_the_bias_corrected_displacement():
-    sig = linear.odometry_sigmas(1.5, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
+    sig = displacement_sigmas(1.5, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
     factor = linear.ins_odometry(4, 1.5, [3.0, -1.0, 0.2], sig)
     x4, x5, b4 = np.array([10.0, 20.0, 50.0]), np.array([13.3, 18.8, 50.25]), np.array([0.1, -0.2])
     values = _values(**{str(X(4)): x4, str(X(5)): x5, str(B(4)): b4})
@@ -236,8 +237,8 @@ def test_linear_priors():
 
 
 def test_odometry_sigmas_grow_with_interval():
-    s1 = linear.odometry_sigmas(1.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
-    s4 = linear.odometry_sigmas(4.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
+    s1 = displacement_sigmas(1.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
+    s4 = displacement_sigmas(4.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01)
     assert np.all(s4 > s1)
     assert_allclose(s1[2], 0.01)
 

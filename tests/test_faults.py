@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
+from graphslam.backend.dead_reckoning import dead_reckoning_estimate
 from graphslam.backend.graph import SmootherConfig, smooth_online
-from graphslam.backend.metrics import dead_reckoning_estimate, metrics
+from graphslam.backend.metrics import metrics
 from graphslam.backend.screening import ScreeningConfig, screen
 from graphslam.missionlog import records
 from graphslam.scenarios.config import load_scenario

@@ -239,7 +239,7 @@ def test_confirming_a_tentative_contact_among_others():
     assert len(b.tentative) == 2
     b._tentative_hit(graph, new, 1, arrival, point + 1.0, sonar, values.atVector)
     assert len(b.tentative) == 1
-    assert_allclose(b.tentative[0]["point"], far)
+    assert_allclose(b.tentative.items[0].point_m, far)
     assert NEW_CONTACT_ID in b.contacts_seen
 
 

@@ -29,11 +29,11 @@ from graphslam.backend.journal import (
     frame,
     header_record,
     log_digest,
-    ping_record,
     read_journal,
     split_frames,
 )
 from graphslam.missionlog import read_log, write_log
+from graphslam.missionlog.pings import ping_stream
 from graphslam.scenarios.sensors import FlsModel, NavFixModel
 from graphslam.scenarios.simulate import simulate_mission
 from graphslam.scenarios.trajectory import straight
@@ -47,6 +47,11 @@ SUMMER = SoundSpeedProfile(
     speed_mps=[1540, 1539, 1535, 1525, 1515, 1508, 1504, 1502, 1500, 1499, 1499],
 )
 WINTER = SUMMER.replace_speeds(np.linspace(1500.0, 1495.0, SUMMER.n_nodes))
+
+
+def _record(log, k):
+    """Ping k's journal record, as the online smoother writes it."""
+    return ping_stream(log, fix_window_s=SmootherConfig().fix_window_s)[k].to_record(log)
 
 
 def mission(duration_s: float, *, contacts=(), seed: int = 3, casts=None, fan: bool = False):
@@ -161,7 +166,7 @@ def test_journal_holds_every_ping_once_and_rejects_misuse(tmp_path, small_log):
         assert replay == []
         assert info["replayed_pings"] == 0
         for k in range(3):
-            jr.append(ping_record(small_log, k, fix_window_s=1.0))
+            jr.append(_record(small_log, k))
         with pytest.raises(JournalError, match="in use by another"):
             Journal.open(tmp_path, header=header, resume=True)
     with pytest.raises(JournalError, match="3 pings is already there"):
@@ -171,38 +176,39 @@ def test_journal_holds_every_ping_once_and_rejects_misuse(tmp_path, small_log):
     # A torn last append is cut off on resume, and the next append follows the good ones.
     path = tmp_path / JOURNAL_FILE
     with open(path, "ab") as f:
-        f.write(frame(encode_record(ping_record(small_log, 3, fix_window_s=1.0)))[:-5])
+        f.write(frame(encode_record(_record(small_log, 3)))[:-5])
     jr, replay, info = Journal.open(tmp_path, header=header, resume=True)
     with jr:
         assert [r["ping"] for r in replay] == [0, 1, 2]
         assert info["torn_bytes_dropped"] > 0
-        jr.append(ping_record(small_log, 3, fix_window_s=1.0))
+        jr.append(_record(small_log, 3))
     _, pings, frames = read_journal(tmp_path)
     assert [r["ping"] for r in pings] == [0, 1, 2, 3]
     assert frames.torn_bytes == 0
     # A ping recorded twice is detected.
     with open(path, "ab") as f:
-        f.write(frame(encode_record(ping_record(small_log, 3, fix_window_s=1.0))))
+        f.write(frame(encode_record(_record(small_log, 3))))
     with pytest.raises(JournalError, match="record 5 should be ping 4, holds ping 3"):
         read_journal(tmp_path)
 
 
 def test_ping_record_holds_the_measurements_of_the_ping(small_log):
     k = 4
-    rec = ping_record(small_log, k, fix_window_s=1.0)
+    rec = _record(small_log, k)
     t = small_log.pings.time_s[k]
     assert rec["time_s"] == t
     assert rec["previous_time_s"] == small_log.pings.time_s[k - 1]
-    det = rec["rows"]["detections"]
     rows = np.flatnonzero(small_log.detections.ping_index == k)
-    assert det["row"] == rows.tolist()
     assert len(rows) > 0
-    assert det["two_way_time_s"] == small_log.detections.two_way_time_s[rows].tolist()
-    ins = np.array(rec["rows"]["ins"]["time_s"])
-    assert ins[0] <= small_log.pings.time_s[k - 1]
-    assert ins[-1] >= t
-    depth = np.array(rec["rows"]["depth"]["time_s"])
-    assert depth[0] <= t <= depth[-1]
+    assert [d["row"] for d in rec["detections"]] == rows.tolist()
+    assert [d["two_way_time_s"] for d in rec["detections"]] == (
+        small_log.detections.two_way_time_s[rows].tolist()
+    )
+    ins = np.array(rec["ins_time_s"])
+    assert np.all((ins > small_log.pings.time_s[k - 1]) & (ins <= t))
+    assert rec["depth_m"] == float(np.interp(t, small_log.depth.time_s, small_log.depth.depth_m))
+    fan = np.flatnonzero(small_log.fan.ping_index == k)
+    assert rec["fan"]["row"] == fan.tolist()
 
 
 def test_log_digest_sees_any_change(small_log):
@@ -251,7 +257,7 @@ def test_a_journaled_ping_not_yet_applied_is_applied_once(tmp_path, small_log, u
     header, _, _ = read_journal(tmp_path)
     jr, _, _ = Journal.open(tmp_path, header=header, resume=True)
     with jr:
-        jr.append(ping_record(small_log, 3, fix_window_s=SmootherConfig().fix_window_s))
+        jr.append(_record(small_log, 3))
     resumed = smooth_online(small_log, SmootherConfig(), journal=tmp_path, resume=True)
     assert resumed.info["journal"]["replayed_pings"] == 4
     _assert_same_estimate(_arrays(resumed), _arrays(uninterrupted))

@@ -13,7 +13,8 @@ from matplotlib.collections import PathCollection, QuadMesh  # noqa: E402
 from numpy.testing import assert_allclose, assert_array_equal  # noqa: E402
 
 from graphslam.backend import chart  # noqa: E402
-from graphslam.backend.metrics import dead_reckoning_estimate, truth_estimate  # noqa: E402
+from graphslam.backend.dead_reckoning import dead_reckoning_estimate  # noqa: E402
+from graphslam.backend.metrics import truth_estimate  # noqa: E402
 from graphslam.plots import products  # noqa: E402
 from graphslam.scenarios.config import load_scenario  # noqa: E402
 

@@ -28,6 +28,7 @@ from graphslam.backend.graph import (
 from graphslam.factors import linear
 from graphslam.factors.keys import B, L, X
 from graphslam.missionlog import DepthTable
+from graphslam.missionlog.pings import displacement_sigmas
 from graphslam.scenarios.world import HistoricalCast
 
 
@@ -167,7 +168,7 @@ def _chain_ping(k, current, *, extra=None):
         graph.add(linear.bias_prior(0, np.zeros(2), 0.05))
         graph.add(linear.nav_fix(0, 0.0, 0.0, 5.0))
     else:
-        sig = linear.odometry_sigmas(
+        sig = displacement_sigmas(
             1.0, sigma_velocity_mps=0.01, sample_interval_s=1.0, sigma_rw=0.01
         )
         graph.add(linear.ins_odometry(k - 1, 1.0, np.array([1.0, 0.0, 0.0]), sig))

@@ -26,6 +26,7 @@ solver tolerance. The estimator never sees the truth: it takes
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 
@@ -35,20 +36,24 @@ import numpy as np
 from graphslam.acoustics import EOFBasis, build_eof_basis
 from graphslam.acoustics.measurement import predict_fls
 from graphslam.acoustics.model import (
-    FlsArrival,
     SspModel,
     acoustic_error,
     representation_covariance,
 )
 from graphslam.acoustics.raytrace import invert
-from graphslam.backend.dead_reckoning import VelocityIntegral, dead_reckoning
+from graphslam.backend.association import (
+    GATE_CHI2,
+    NEW_CONTACT_ID,
+    ConfirmationRule,
+    TentativeContacts,
+)
+from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.estimate import Estimate
 from graphslam.backend.journal import (
     Journal,
     JournalError,
     encode_record,
     header_record,
-    ping_record,
 )
 from graphslam.backend.screening import runtime_faults, screen
 from graphslam.factors import linear
@@ -70,11 +75,12 @@ from graphslam.factors.seabed import (
     seabed_sigmas,
 )
 from graphslam.missionlog import MissionLog
+from graphslam.missionlog.pings import ping_stream
 from graphslam.units import wrap_pi
+from graphslam.validation import check_config
 
 log_ = logging.getLogger(__name__)
 
-NEW_CONTACT_ID = 1_000_000  # ids of contacts started by data association
 # Fixed lag: L(j) indices of contacts seen again after their variable left the window.
 REACQUIRED_VARIABLE = 1 << 40
 # iSAM2 relinearizes a variable when a component of its update exceeds these
@@ -85,6 +91,8 @@ REACQUIRED_VARIABLE = 1 << 40
 # at 100 m, 0.03 σ of the two-way time); every update moves the whole track a
 # little, so a tighter pose threshold relinearizes more poses each ping the longer
 # the mission (0.2 m: 40 variables per update at ping 50, 180 at ping 350).
+# The seed's NAV fix "resets β": a tight prior β = 0 at the fix's ping (m/s).
+FIX_RESET_SIGMA_MPS = 1e-4
 RELINEARIZE_THRESHOLDS = (("x", 1.0), ("l", 0.5), ("s", 0.2), ("a", 0.05), ("b", 1.0))
 
 
@@ -243,9 +251,9 @@ class SmootherConfig:
     fixed_lag_s: float | None = None
     associate: bool = True
     association_sigma_m: float = 15.0
-    tentative_radius_m: float = 40.0
-    confirm_hits: int = 3
-    confirm_window_pings: int = 3
+    tentative_radius_m: float = ConfirmationRule.radius_m
+    confirm_hits: int = ConfirmationRule.hits
+    confirm_window_pings: int = ConfirmationRule.window_pings
     contact_init_delay_pings: int = 2
     contact_on_seabed_sigma_m: float | None = 10.0
     seabed: bool = True
@@ -254,13 +262,66 @@ class SmootherConfig:
     seabed_returns_per_ping: int = 32
     seabed_every_pings: int = 2
 
+    def __post_init__(self) -> None:
+        # Checked where it is made (a study file, --config, a notebook): ValueError
+        # naming the field and value.
+        check_config(
+            self,
+            positive=(
+                "eof_walk_sigma_mps",
+                "eof_crossing_sigma_mps",
+                "initial_bias_sigma_mps",
+                "fix_window_s",
+                "contact_prior_sigma_m",
+                "association_sigma_m",
+                "tentative_radius_m",
+                "huber_k",
+                "fixed_lag_s",
+                "contact_on_seabed_sigma_m",
+                "seabed_patch_m",
+                "seabed_roughness_m",
+            ),
+            integer_min={
+                "n_eof_modes": 1,
+                "confirm_hits": 1,
+                "confirm_window_pings": 1,
+                "eof_epoch_pings": 1,
+                "batch_iterations": 1,
+                "contact_init_delay_pings": 0,
+                "seabed_returns_per_ping": 3,
+                "seabed_every_pings": 1,
+            },
+        )
+        name = type(self).__name__
+        _check_thresholds(name, self.relinearize_threshold)
+        if self.factorization not in ("QR", "CHOLESKY"):
+            raise ValueError(f"{name}.factorization = {self.factorization!r}: 'QR' or 'CHOLESKY'")
+        if self.optimizer not in ("dogleg", "gauss-newton"):
+            raise ValueError(f"{name}.optimizer = {self.optimizer!r}: 'dogleg' or 'gauss-newton'")
+        if self.eof_group is not None and not isinstance(self.eof_group, str):
+            raise ValueError(f"{name}.eof_group = {self.eof_group!r}: a group name or None")
 
-def _sensor(log: MissionLog, sensor: str, key: str, default: float) -> float:
-    value = log.sensors.get(sensor, {}).get(key, default)
+
+def _check_thresholds(name: str, spec) -> None:
+    where = f"{name}.relinearize_threshold = {spec!r}"
+    if isinstance(spec, int | float) and not isinstance(spec, bool):
+        if not (math.isfinite(spec) and spec > 0):
+            raise ValueError(f"{where} must be a finite number > 0")
+        return
+    kinds = tuple(dict(RELINEARIZE_THRESHOLDS))
     try:
-        return float(value)
+        by_kind = dict(spec)
     except (TypeError, ValueError):
-        return default
+        raise ValueError(
+            f"{where}: a number, or (key letter, threshold) pairs for {', '.join(kinds)}"
+        ) from None
+    if sorted(by_kind) != sorted(kinds):
+        raise ValueError(f"{where}: needs exactly the key letters {', '.join(kinds)}")
+    for kind, value in by_kind.items():
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{where}: '{kind}' must be a finite number > 0, got {value!r}")
+
+
 
 
 def choose_eof_group(log: MissionLog, start_east_m: float, start_north_m: float) -> str:
@@ -328,18 +389,9 @@ class GraphBuilder:
         self._models = {self.eof_group: self.model}
         self.epoch_group, self._epoch_of_ping = self._plan_epochs()
         self.stats = FactorStats()
-        self.sigma_v = _sensor(log, "ins", "sigma_velocity_mps", 0.01)
-        self.sigma_rw = _sensor(log, "ins", "bias_random_walk_mps_per_sqrt_s", 0.01)
-        self.sigma_depth = _sensor(log, "depth", "sigma_m", 0.1)
-        self.sigma_c = _sensor(log, "velocimeter", "sigma_mps", 0.02)
-        dt_ins = np.diff(log.ins.time_s)
-        self.ins_interval = float(np.median(dt_ins)) if dt_ins.size else 1.0
-        self.heading = np.unwrap(log.ins.heading_rad)
-        ins = log.ins
-        self._velocity = [
-            VelocityIntegral.of(ins.time_s, v)
-            for v in (ins.velocity_east_mps, ins.velocity_north_mps, ins.velocity_down_mps)
-        ]
+        # The measurements of each ping, by the rule every estimator shares.
+        self.stream = ping_stream(log, fix_window_s=self.config.fix_window_s)
+        self.figures = self.stream.figures
         self.contacts_seen: dict[int, int] = {}
         # contact id -> [(first ping, j of its variable L(j))]: one variable per contact,
         # except under a fixed lag, where a contact seen again after its variable left
@@ -353,21 +405,14 @@ class GraphBuilder:
         # The acoustic factors of the last ping() call.
         self.ping_terms: list[AcousticTerm] = []
         self.skipped_unlabelled = 0
+        self.n_fixes = 0  # NAV fix factors added
         self.associated = 0
         self.n_new_contacts = 0
-        self.tentative: list[dict] = []
+        self.tentative = TentativeContacts(ConfirmationRule.of(self.config))
         self.patches: dict[tuple[int, int], int] = {}  # live patch of each cell
         self.n_patches = 0
         self.pending: dict[int, list] = {}
         self.patch_anchor: tuple[float, float] | None = None
-        self._fan_rows = np.split(
-            np.arange(len(log.fan)),
-            np.searchsorted(log.fan.ping_index, np.arange(1, len(log.pings))),
-        )
-        self._det_rows = np.split(
-            np.arange(len(log.detections)),
-            np.searchsorted(log.detections.ping_index, np.arange(1, len(log.pings))),
-        )
 
     def eof_modes(self) -> list[int]:
         """Coefficient count of every SSP epoch that has coefficients."""
@@ -419,7 +464,7 @@ class GraphBuilder:
         return int(self._epoch_of_ping[k])
 
     def heading_at(self, t: float) -> float:
-        return float(np.interp(t, self.log.ins.time_s, self.heading))
+        return self.stream.heading_at(t)
 
     def n_epochs(self) -> int:
         return len(self.epoch_group)
@@ -435,40 +480,28 @@ class GraphBuilder:
         acoustic factors as terms (in the returned graph unless
         ``acoustic_factors`` is False).
         """
-        log, cfg = self.log, self.config
+        cfg, figures = self.config, self.figures
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         self.ping_terms = []
-        t = float(log.pings.time_s[k])
+        ping = self.stream[k]
+        t = ping.time_s
         epoch = self.epoch_of(k)
         model = self.model_of(epoch)
         k_coeff = model.n_coefficients
         # Pose and bias: dead reckoning from the previous estimate.
         if k == 0:
             e, n, _ = self.dr.at(t)
-            z = float(np.interp(t, log.depth.time_s, log.depth.depth_m)) if len(log.depth) else 0
+            z = ping.depth_m if np.isfinite(ping.depth_m) else 0.0
             values.insert(X(0), np.array([float(e), float(n), z]))
             values.insert(B(0), np.zeros(2))
             graph.add(linear.bias_prior(0, np.zeros(2), cfg.initial_bias_sigma_mps))
         else:
-            t_prev = float(log.pings.time_s[k - 1])
-            dt = t - t_prev
-            disp = np.array([w.between(t_prev, t) for w in self._velocity])
-            # A gap in the INS data: the velocity is interpolated across it, so its
-            # error no longer averages out over samples (docs/faults.md).
-            ins_t = log.ins.time_s
-            i0 = max(int(np.searchsorted(ins_t, t_prev, side="right")) - 1, 0)
-            i1 = min(int(np.searchsorted(ins_t, t, side="left")), ins_t.size - 1)
-            longest = float(np.diff(ins_t[i0 : i1 + 1]).max(initial=0.0))
-            gap = longest if longest > 2.5 * self.ins_interval else self.ins_interval
-            sig = linear.odometry_sigmas(
-                dt,
-                sigma_velocity_mps=self.sigma_v,
-                sample_interval_s=gap,
-                sigma_rw=self.sigma_rw,
-            )
+            dt, disp = ping.dt_s, ping.odometry_m
+            sig = figures.displacement_sigmas(dt, ping.ins_sample_interval_s)
+            rw = figures.bias_random_walk_mps_per_sqrt_s
             graph.add(linear.ins_odometry(k - 1, dt, disp, sig))
-            graph.add(linear.bias_random_walk(k - 1, dt, self.sigma_rw))
+            graph.add(linear.bias_random_walk(k - 1, dt, rw))
             x_prev, b_prev = estimate_of(X(k - 1)), estimate_of(B(k - 1))
             values.insert(X(k), x_prev + disp - np.r_[b_prev * dt, 0.0])
             values.insert(B(k), b_prev.copy())
@@ -493,42 +526,30 @@ class GraphBuilder:
                 )
                 values.insert(A(epoch), transfer @ estimate_of(A(epoch - 1)) + offset)
         # Depth sensor and velocimeter at the ping time.
-        if len(log.depth):
-            z = float(np.interp(t, log.depth.time_s, log.depth.depth_m))
-            graph.add(linear.depth_measurement(k, z, self.sigma_depth))
-        if cfg.use_velocimeter and k_coeff and len(log.velocimeter):
-            c = float(np.interp(t, log.velocimeter.time_s, log.velocimeter.speed_mps))
-            sigma = self.sigma_c
+        if np.isfinite(ping.depth_m):
+            graph.add(linear.depth_measurement(k, ping.depth_m, figures.sigma_depth_m))
+        if cfg.use_velocimeter and k_coeff and np.isfinite(ping.speed_mps):
+            c = ping.speed_mps
+            sigma = figures.sigma_speed_mps
             if cfg.representation_error:
                 z_array = float(values.atVector(X(k))[2])
                 basis = model.basis
                 repr_sigma = np.interp(z_array, basis.depth_m, basis.residual_sigma_mps)
                 sigma = float(np.hypot(sigma, repr_sigma))
             graph.add(velocimeter_factor(k, c, sigma, model, epoch=epoch))
-        # NAV fixes taken at this ping.
-        near = np.flatnonzero(np.abs(log.navfix.time_s - t) <= cfg.fix_window_s)
-        for i in near:
-            if k > 0 and abs(log.navfix.time_s[i] - log.pings.time_s[k - 1]) < abs(
-                log.navfix.time_s[i] - t
-            ):
-                continue
-            graph.add(
-                linear.nav_fix(
-                    k, log.navfix.east_m[i], log.navfix.north_m[i], log.navfix.sigma_m[i]
-                )
-            )
-            if cfg.fix_resets_bias:
-                graph.add(linear.bias_prior(k, np.zeros(2), 1e-4))
+        # NAV fixes of this ping, carried to its time by the INS (missionlog.pings).
+        for fix in ping.fixes:
+            east, north = fix.position_m
+            graph.add(linear.nav_fix(k, east, north, fix.sigma_m, lead_s=fix.lead_s))
+            self.n_fixes += 1
+        if ping.fixes and cfg.fix_resets_bias:
+            graph.add(linear.bias_prior(k, np.zeros(2), FIX_RESET_SIGMA_MPS))
         # FLS detections (first, contacts that waited for an eigenray).
         if self.pending:
             self._retry_pending(graph, values, k, estimate_of, epoch)
-        heading = self.heading_at(t)
         sonar_guess = values.atVector(X(k))
-        det = log.detections
         unlabelled = []
-        for row in self._det_rows[k]:
-            cid = int(det.detection_id[row])
-            arrival = FlsArrival.from_row(det, row, heading)
+        for arrival, cid in zip(ping.arrivals, ping.detection_id.tolist(), strict=True):
             if cid < 0:
                 unlabelled.append(arrival)
                 continue
@@ -537,21 +558,22 @@ class GraphBuilder:
             self._associate(graph, values, k, unlabelled, sonar_guess, estimate_of, epoch)
         else:
             self.skipped_unlabelled += len(unlabelled)
-        if cfg.seabed and len(self._fan_rows[k]) and k % max(1, cfg.seabed_every_pings) == 0:
-            self._seabed(graph, values, k, heading, sonar_guess, estimate_of, epoch)
+        if cfg.seabed and len(ping.fan_rows) and k % max(1, cfg.seabed_every_pings) == 0:
+            self._seabed(graph, values, ping, sonar_guess, estimate_of, epoch)
         return graph, values
 
-    def _seabed(self, graph, values, k, heading, sonar_guess, estimate_of, epoch):
-        """Seabed factors of ping k: its bottom returns, one factor per seabed patch."""
+    def _seabed(self, graph, values, ping, sonar_guess, estimate_of, epoch):
+        """Seabed factors of a ping: its bottom returns, one factor per seabed patch."""
         cfg, fan = self.config, self.log.fan
-        rows = self._fan_rows[k]
+        k, heading, rows = ping.index, ping.heading_rad, ping.fan_rows
         if rows.size < 3:
             return  # a patch's factor needs three returns of the ping
         n_use = min(rows.size, max(3, int(cfg.seabed_returns_per_ping)))
         rows = rows[np.unique(np.linspace(0, rows.size - 1, n_use).round().astype(int))]
-        sig_t = _sensor(self.log, "fls", "sigma_time_s", 2e-4)
-        sig_e = _sensor(self.log, "fls", "sigma_elevation_rad", 0.005)
-        sig_b = _sensor(self.log, "fls", "sigma_bearing_rad", 0.005)
+        figures = self.figures
+        sig_t = figures.sigma_time_s
+        sig_e = figures.sigma_elevation_rad
+        sig_b = figures.sigma_bearing_rad
         coeff = None
         if self.model_of(epoch).n_coefficients:
             key = A(epoch)
@@ -736,9 +758,7 @@ class GraphBuilder:
             self.pending[cid] = [hit for hit in self.pending[cid] if hit[0] > oldest]
             if not self.pending[cid]:
                 del self.pending[cid]
-        for t in self.tentative:
-            t["hits"] = [hit for hit in t["hits"] if hit[0] > oldest]
-        self.tentative = [t for t in self.tentative if t["hits"]]
+        self.tentative.forget_before(oldest + 1)
 
     def _associate(self, graph, values, k, arrivals, sonar_guess, estimate_of, epoch):
         """Gate unlabelled detections to contacts; confirm new ones on a second hit.
@@ -753,11 +773,10 @@ class GraphBuilder:
         they die as tentatives.
         """
         cfg = self.config
-        gate = 11.345  # chi2(3) 99 %
         ssp = self._current_profile(epoch, values, estimate_of)
         known = sorted(set(self.contacts_seen) - self.retired_contacts)
         for arrival in arrivals:
-            best, best_d2 = None, gate
+            best, best_d2 = None, GATE_CHI2
             if known:
                 pos = np.array([self._contact_estimate(c, values, estimate_of) for c in known])
                 pred = predict_fls(
@@ -803,33 +822,15 @@ class GraphBuilder:
             self._tentative_hit(graph, values, k, arrival, point, sonar_guess, estimate_of)
 
     def _tentative_hit(self, graph, values, k, arrival, point, sonar_guess, estimate_of):
-        cfg = self.config
-        # Forget tentatives that went stale.
-        self.tentative = [
-            t for t in self.tentative if k - t["last_ping"] <= cfg.confirm_window_pings
-        ]
-        for t in self.tentative:
-            if np.linalg.norm(t["point"][:2] - point[:2]) < cfg.tentative_radius_m:
-                t["hits"].append((k, arrival))
-                t["point"] = 0.5 * (t["point"] + point)
-                t["last_ping"] = k
-                if len(t["hits"]) >= cfg.confirm_hits:
-                    cid = NEW_CONTACT_ID + self.n_new_contacts
-                    self.n_new_contacts += 1
-                    for kk, arr in t["hits"]:
-                        self._add_observation(
-                            graph,
-                            values,
-                            kk,
-                            cid,
-                            arr,
-                            sonar_guess,
-                            estimate_of,
-                            guess=t["point"],
-                        )
-                    self.tentative = [x for x in self.tentative if x is not t]
-                return
-        self.tentative.append({"point": point, "hits": [(k, arrival)], "last_ping": k})
+        confirmed = self.tentative.hit(k, point, arrival)
+        if confirmed is None:
+            return
+        cid = NEW_CONTACT_ID + self.n_new_contacts
+        self.n_new_contacts += 1
+        for kk, arr in confirmed.hits:
+            self._add_observation(
+                graph, values, kk, cid, arr, sonar_guess, estimate_of, guess=confirmed.point_m
+            )
 
     def _current_profile(self, epoch, values, estimate_of):
         if not self.model_of(epoch).n_coefficients:
@@ -1059,6 +1060,8 @@ def _products(
             "skipped_unlabelled_detections": builder.skipped_unlabelled,
             "associated_detections": builder.associated,
             "contacts_started_by_association": builder.n_new_contacts,
+            "nav_fixes_applied": builder.n_fixes,
+            "sensor_defaults_used": list(builder.figures.defaults_used),
             "tentative_contacts_left": len(builder.tentative),
             "faults": runtime_faults(builder, result),
         },
@@ -1356,7 +1359,7 @@ def _merged(frozen: gtsam.Values, live: gtsam.Values) -> gtsam.Values:
 
 def _journal_ping(writer: Journal, replay: list[dict], builder: GraphBuilder, k: int) -> None:
     """Journal ping k before it is used, or check it against its journaled record."""
-    record = ping_record(builder.log, k, fix_window_s=builder.config.fix_window_s)
+    record = builder.stream[k].to_record(builder.log)
     if k >= len(replay):
         writer.append(record)
     elif encode_record(record) != encode_record(replay[k]):

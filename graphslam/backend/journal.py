@@ -3,8 +3,9 @@
 GTSAM's iSAM2 and the Python factors cannot be pickled (DESIGN.md, GTSAM
 facts), so a run's state cannot be saved: it is rebuilt by replaying what
 went into it. The online smoother (:func:`graphslam.backend.graph.smooth_online`)
-appends one record per ping to ``DIR/journal.gsj`` — the ping index and every
-measurement row the graph builder reads for that ping — and makes it durable
+appends one record per ping to ``DIR/journal.gsj`` — the ping's
+:class:`~graphslam.missionlog.pings.PingData` as every estimator reads it
+(:meth:`~graphslam.missionlog.pings.PingData.to_record`) — and makes it durable
 (``flush`` + ``os.fsync``) *before* the update uses it. A process killed at any
 point leaves a journal of whole records, plus at most one torn record at the
 end, which the reader detects (length + CRC-32 framing) and drops.
@@ -45,7 +46,7 @@ JOURNAL_FILE = "journal.gsj"
 LOCK_FILE = "journal.lock"
 MAGIC = b"GSJRNL01"
 FORMAT = "graphslam-journal"
-VERSION = 1
+VERSION = 2  # 2: a ping record is an encoded missionlog.pings.PingData
 _FRAME = struct.Struct("<II")
 MAX_RECORD_BYTES = 1 << 30
 
@@ -176,43 +177,6 @@ def _plain(value):
     if isinstance(value, np.ndarray):
         return value.tolist()
     return value
-
-
-def ping_record(log: MissionLog, k: int, *, fix_window_s: float) -> dict:
-    """Everything the graph builder reads from ``log`` for ping ``k``, as a plain record.
-
-    Rows are taken whole, with their row index in the log: the ping's time
-    (and the previous one's), the INS samples over the interval between the
-    two pings plus the ones either side (interpolation), the depth and
-    velocimeter samples bracketing the ping time, the NAV fixes within
-    ``fix_window_s`` and the ping's FLS detections.
-    """
-    t = float(log.pings.time_s[k])
-    t_prev = float(log.pings.time_s[k - 1]) if k > 0 else t
-
-    def around(times, t0, t1):
-        lo = max(int(np.searchsorted(times, t0, side="left")) - 1, 0)
-        hi = min(int(np.searchsorted(times, t1, side="right")) + 1, times.size)
-        return np.arange(lo, hi)
-
-    rows = {
-        "ins": around(log.ins.time_s, t_prev, t),
-        "depth": around(log.depth.time_s, t, t),
-        "velocimeter": around(log.velocimeter.time_s, t, t),
-        "navfix": np.flatnonzero(np.abs(log.navfix.time_s - t) <= fix_window_s),
-        # Sorted by ping, as the builder reads them (its ``_det_rows``).
-        "detections": np.arange(
-            int(np.searchsorted(log.detections.ping_index, k, side="left")),
-            int(np.searchsorted(log.detections.ping_index, k + 1, side="left")),
-        ),
-    }
-    out = {"kind": "ping", "ping": int(k), "time_s": t, "previous_time_s": t_prev, "rows": {}}
-    for name, idx in rows.items():
-        table = getattr(log, name)
-        entry = {"row": idx.tolist()}
-        entry.update({col: arr[idx].tolist() for col, arr in table.columns().items()})
-        out["rows"][name] = entry
-    return out
 
 
 def header_record(*, log: MissionLog, config: dict, method: str) -> dict:

@@ -1,7 +1,8 @@
 """The estimator contract: read a mission log, step through it, return the products.
 
-Four implementations — the factor-graph smoother (online iSAM2), the ABE
-EKF, the IMM and FastSLAM — answer the same call on the same log,
+Seven implementations, one registry (:data:`METHODS`) — dead reckoning,
+the factor-graph smoother online (iSAM2, fixed lag) and offline (batch),
+the ABE EKF, the IMM and FastSLAM — answer the same call on the same log,
 
     estimator.estimate(log, progress=None) -> Estimate
 
@@ -19,14 +20,13 @@ config. One parametrized test suite runs every implementation
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import Protocol, runtime_checkable
 
+from graphslam.backend.dead_reckoning import dead_reckoning_estimate
 from graphslam.backend.estimate import Estimate
-from graphslam.backend.graph import RELINEARIZE_THRESHOLDS, SmootherConfig, smooth_online
-from graphslam.baselines.common import check_config
+from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
 from graphslam.baselines.ekf import AbeEkf, EkfConfig
 from graphslam.baselines.fastslam import FastSlam, FastSlamConfig
 from graphslam.baselines.imm import Imm, ImmConfig
@@ -56,66 +56,18 @@ class Estimator(Protocol):
         ...
 
 
-def check_smoother_config(config: SmootherConfig) -> None:
-    """Value checks that :class:`SmootherConfig` does not make itself.
-
-    Raises ``ValueError`` naming the field.
-    """
-    check_config(
-        config,
-        positive=(
-            "eof_walk_sigma_mps",
-            "initial_bias_sigma_mps",
-            "fix_window_s",
-            "contact_prior_sigma_m",
-            "association_sigma_m",
-            "tentative_radius_m",
-            "huber_k",
-            "fixed_lag_s",
-        ),
-        integer_min={
-            "n_eof_modes": 1,
-            "confirm_hits": 1,
-            "confirm_window_pings": 1,
-            "eof_epoch_pings": 1,
-        },
-    )
-    name = type(config).__name__
-    _check_thresholds(name, config.relinearize_threshold)
-    if config.factorization not in ("QR", "CHOLESKY"):
-        raise ValueError(f"{name}.factorization = {config.factorization!r}: 'QR' or 'CHOLESKY'")
-    if config.optimizer not in ("dogleg", "gauss-newton"):
-        raise ValueError(f"{name}.optimizer = {config.optimizer!r}: 'dogleg' or 'gauss-newton'")
-
-
-def _check_thresholds(name: str, spec) -> None:
-    where = f"{name}.relinearize_threshold = {spec!r}"
-    if isinstance(spec, int | float) and not isinstance(spec, bool):
-        if not (math.isfinite(spec) and spec > 0):
-            raise ValueError(f"{where} must be a finite number > 0")
-        return
-    kinds = tuple(dict(RELINEARIZE_THRESHOLDS))
-    try:
-        by_kind = dict(spec)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{where}: a number, or (key letter, threshold) pairs for {', '.join(kinds)}"
-        ) from None
-    if sorted(by_kind) != sorted(kinds):
-        raise ValueError(f"{where}: needs exactly the key letters {', '.join(kinds)}")
-    for kind, value in by_kind.items():
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{where}: '{kind}' must be a finite number > 0, got {value!r}")
-
-
 class Smoother:
-    """The online factor-graph smoother (:func:`~graphslam.backend.graph.smooth_online`)."""
+    """The online factor-graph smoother, plain iSAM2.
+
+    :func:`~graphslam.backend.graph.smooth_online`, one update per ping.
+
+    With ``config.fixed_lag_s`` set it is the fixed-lag smoother (name "fixed-lag").
+    """
 
     name = "isam2"
 
     def __init__(self, config: SmootherConfig | None = None):
         config = config or SmootherConfig()
-        check_smoother_config(config)
         self.config = config
         if config.fixed_lag_s is not None:
             self.name = "fixed-lag"
@@ -124,12 +76,141 @@ class Smoother:
         return smooth_online(log, self.config, progress=progress)
 
 
-CONFIGS: Mapping[str, type] = MappingProxyType(
-    {"isam2": SmootherConfig, "abe-ekf": EkfConfig, "imm": ImmConfig, "fastslam": FastSlamConfig}
+FIXED_LAG_S = 60.0  # default window of the "fixed-lag" method (s)
+
+
+class FixedLagSmoother(Smoother):
+    """iSAM2 over a sliding window (``fixed_lag_s``, default :data:`FIXED_LAG_S` = 60 s).
+
+    Poses and biases older than the window are marginalized; a contact seen
+    again after its variable left starts again as a new variable, so a
+    revisit does not close the loop (the full smoother does). Its reported
+    covariances are consistent for what stays in the window; a pose's are
+    those it had when it left.
+    """
+
+    name = "fixed-lag"
+
+    def __init__(self, config: SmootherConfig | None = None):
+        config = config or SmootherConfig()
+        if config.fixed_lag_s is None:
+            config = dataclasses.replace(config, fixed_lag_s=FIXED_LAG_S)
+        super().__init__(config)
+
+
+class BatchSmoother:
+    """The offline smoother: Levenberg-Marquardt over the whole log
+    (:func:`~graphslam.backend.graph.smooth_batch`).
+
+    Offline: ``progress`` is called once per ping when the solution is done.
+    """
+
+    name = "batch"
+
+    def __init__(self, config: SmootherConfig | None = None):
+        self.config = config or SmootherConfig()
+
+    def estimate(self, log: MissionLog, progress=None) -> Estimate:
+        est = smooth_batch(log, self.config)
+        _report_all(progress, len(est.time_s))
+        return est
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DeadReckoningConfig:
+    """Options of unaided dead reckoning (defaults in brackets).
+
+    Parameters
+    ----------
+    cast_index : int
+        The historical cast of the log taken as the SSP [0].
+    """
+
+    cast_index: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.cast_index, bool) or not isinstance(self.cast_index, int):
+            raise ValueError(f"DeadReckoningConfig.cast_index = {self.cast_index!r}: an integer")
+
+
+class DeadReckoning:
+    """Unaided dead reckoning: the baseline every estimator must beat.
+
+    :func:`~graphslam.backend.dead_reckoning.dead_reckoning_estimate`.
+
+    Its covariance is the INS error model from the first fix; it ignores the
+    β resets at later fixes, so it overstates the uncertainty after one (its
+    ANEES then falls below the interval: conservative by construction). No
+    contacts. Offline: ``progress`` is called once per ping at the end.
+    """
+
+    name = "dead-reckoning"
+
+    def __init__(self, config: DeadReckoningConfig | None = None):
+        self.config = config or DeadReckoningConfig()
+
+    def estimate(self, log: MissionLog, progress=None) -> Estimate:
+        est = dead_reckoning_estimate(log.without_truth(), cast_index=self.config.cast_index)
+        _report_all(progress, len(est.time_s))
+        return est
+
+
+def _report_all(progress, n: int) -> None:
+    if progress is not None:
+        for _ in range(n):
+            progress(1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One entry of the estimator registry :data:`METHODS`."""
+
+    name: str
+    estimator: type
+    config_type: type
+    summary: str
+    online: bool
+
+
+METHODS: Mapping[str, Method] = MappingProxyType(
+    {
+        m.name: m
+        for m in (
+            Method(
+                "dead-reckoning",
+                DeadReckoning,
+                DeadReckoningConfig,
+                "unaided INS from the first fix (the baseline to beat)",
+                False,
+            ),
+            Method("isam2", Smoother, SmootherConfig, "online factor graph, iSAM2 per ping", True),
+            Method(
+                "fixed-lag",
+                FixedLagSmoother,
+                SmootherConfig,
+                f"online factor graph over a sliding window ({FIXED_LAG_S:g} s)",
+                True,
+            ),
+            Method(
+                "batch", BatchSmoother, SmootherConfig, "offline factor graph, whole log", False
+            ),
+            Method("abe-ekf", AbeEkf, EkfConfig, "the seed's Adaptive Bathymetric Estimator", True),
+            Method("imm", Imm, ImmConfig, "the seed's IMM (straight, left and right turns)", True),
+            Method(
+                "fastslam", FastSlam, FastSlamConfig, "the seed's FastSLAM particle filter", True
+            ),
+        )
+    }
 )
-ESTIMATORS: Mapping[str, type] = MappingProxyType(
-    {"isam2": Smoother, "abe-ekf": AbeEkf, "imm": Imm, "fastslam": FastSlam}
-)
+# Derived views of the registry.
+CONFIGS: Mapping[str, type] = MappingProxyType({n: m.config_type for n, m in METHODS.items()})
+ESTIMATORS: Mapping[str, type] = MappingProxyType({n: m.estimator for n, m in METHODS.items()})
+BASELINES = ("abe-ekf", "imm", "fastslam")
+
+
+def methods_help() -> str:
+    """One line per method (the CLI's help and study errors are made from it)."""
+    return "; ".join(f"{n}: {m.summary}" for n, m in METHODS.items())
 
 
 def make_estimator(name: str, **options) -> Estimator:
@@ -137,6 +218,8 @@ def make_estimator(name: str, **options) -> Estimator:
 
     >>> make_estimator("fastslam", n_particles=50).config.n_particles
     50
+    >>> sorted(METHODS) == sorted(ESTIMATORS) and len(METHODS)
+    7
     """
     if name not in ESTIMATORS:
         raise ValueError(f"unknown estimator '{name}' (known: {', '.join(ESTIMATORS)})")
@@ -155,30 +238,60 @@ SHARED_FIELDS = (
     "representation_error",
     "fix_resets_bias",
     "fix_window_s",
+    "associate",
+    "tentative_radius_m",
+    "confirm_hits",
+    "confirm_window_pings",
 )
 
 
 def baseline_config(name: str, smoother_config: SmootherConfig | None = None, **options):
     """A baseline's config sharing the smoother's SSP model and fix handling.
 
-    The fields in :data:`SHARED_FIELDS` (the EOF group and modes, a fixed
-    profile, the EOF representation error, whether a fix resets β, the fix
-    window) are taken from
-    ``smoother_config`` so that a comparison runs on identical models;
-    ``options`` set the rest. The IMM takes them into its EKF config.
+    The fields in :data:`SHARED_FIELDS` that the baseline's config has (the
+    EOF group and modes, a fixed profile, the EOF representation error,
+    whether a fix resets β, the fix window, association and the contact
+    confirmation rule) are taken from ``smoother_config`` so that a
+    comparison runs on identical models and rules; ``options`` set the rest.
+    The IMM takes them into its EKF config.
     """
     smoother_config = smoother_config or SmootherConfig()
-    shared = {f: getattr(smoother_config, f) for f in SHARED_FIELDS}
+
+    def shared(config_type):
+        have = {f.name for f in dataclasses.fields(config_type)}
+        return {f: getattr(smoother_config, f) for f in SHARED_FIELDS if f in have}
+
     if name == "imm":
         ekf = options.pop("ekf", ImmConfig().ekf)
-        return ImmConfig(ekf=dataclasses.replace(ekf, **shared), **options)
+        return ImmConfig(ekf=dataclasses.replace(ekf, **shared(type(ekf))), **options)
     if name not in ("abe-ekf", "fastslam"):
         raise ValueError(f"'{name}' is not a baseline (abe-ekf, imm, fastslam)")
-    return CONFIGS[name](**{**shared, **options})
+    return CONFIGS[name](**{**shared(CONFIGS[name]), **options})
 
 
-def run_baseline(
+def estimator_for(name: str, smoother_config: SmootherConfig | None = None) -> Estimator:
+    """The estimator of a method configured from the smoother's config (the run/study hook).
+
+    The smoother methods take ``smoother_config`` itself (the fixed lag its
+    window, 60 s where the config has none); the baselines their defaults
+    with the smoother's shared settings (:func:`baseline_config`); dead
+    reckoning its defaults.
+    """
+    if name not in METHODS:
+        raise ValueError(f"unknown method '{name}' (methods: {', '.join(METHODS)})")
+    smoother_config = smoother_config or SmootherConfig()
+    if name in BASELINES:
+        return ESTIMATORS[name](baseline_config(name, smoother_config))
+    if METHODS[name].config_type is SmootherConfig:
+        config = smoother_config
+        if name == "isam2" and config.fixed_lag_s is not None:
+            config = dataclasses.replace(config, fixed_lag_s=None)
+        return ESTIMATORS[name](config)
+    return ESTIMATORS[name]()
+
+
+def run_method(
     name: str, log: MissionLog, smoother_config: SmootherConfig | None = None, progress=None
 ) -> Estimate:
-    """Run a baseline with defaults and the smoother's shared settings (the run/study hook)."""
-    return ESTIMATORS[name](baseline_config(name, smoother_config)).estimate(log, progress)
+    """Run one method by name on ``log`` (:func:`estimator_for`)."""
+    return estimator_for(name, smoother_config).estimate(log, progress)

@@ -37,26 +37,28 @@ from graphslam.acoustics.model import (
     representation_covariance,
     velocimeter_error,
 )
+from graphslam.backend.association import (
+    GATE_CHI2,
+    NEW_CONTACT_ID,
+    ConfirmationRule,
+    TentativeContacts,
+)
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
-    CHI2_3_99,
-    NEW_CONTACT_ID,
-    SensorNoise,
-    TentativeContacts,
-    check_config,
     check_log,
     config_dict,
     invert_arrival,
     joseph_update,
     measurement_cov,
-    ping_stream,
     profile_for,
     representation_cov,
     ssp_model,
     ssp_products,
 )
 from graphslam.missionlog import MissionLog
+from graphslam.missionlog.pings import SensorFigures, ping_stream
 from graphslam.units import wrap_pi
+from graphslam.validation import check_config
 
 POS, VEL, BIAS = slice(0, 3), slice(3, 6), slice(6, 8)
 N_PLATFORM = 8
@@ -123,9 +125,9 @@ class EkfConfig:
     contact_prior_sigma_m: float = 300.0
     outlier_nis: float | None = 100.0
     associate: bool = True
-    tentative_radius_m: float = 40.0
-    confirm_hits: int = 2
-    confirm_window_pings: int = 3
+    tentative_radius_m: float = ConfirmationRule.radius_m
+    confirm_hits: int = ConfirmationRule.hits
+    confirm_window_pings: int = ConfirmationRule.window_pings
 
     def __post_init__(self) -> None:
         check_config(
@@ -243,12 +245,8 @@ class AbeModel:
             n_eof_modes=config.n_eof_modes,
             fixed_profile=config.fixed_profile,
         )
-        self.noise = SensorNoise.from_log(log)
-        self.tentative = TentativeContacts(
-            radius_m=config.tentative_radius_m,
-            hits=config.confirm_hits,
-            window_pings=config.confirm_window_pings,
-        )
+        self.noise = SensorFigures.from_log(log)
+        self.tentative = TentativeContacts(ConfirmationRule.of(config))
         self.counts = {
             "sonar_updates": 0,
             "sonar_rejected": 0,
@@ -256,6 +254,7 @@ class AbeModel:
             "associated_detections": 0,
             "contacts_started_by_association": 0,
             "skipped_unlabelled_detections": 0,
+            "nav_fixes_applied": 0,
         }
         self.nis: list[tuple[int, int, float]] = []
 
@@ -290,7 +289,7 @@ class AbeModel:
             turn_rate_rad_s,
             accel_noise_mps2=cfg.accel_noise_mps2,
             vertical_accel_noise_mps2=cfg.vertical_accel_noise_mps2,
-            bias_random_walk=self.noise.bias_random_walk,
+            bias_random_walk=self.noise.bias_random_walk_mps_per_sqrt_s,
             eof_walk_sigma_mps=cfg.eof_walk_sigma_mps,
         )
 
@@ -333,8 +332,11 @@ class AbeModel:
             self.predict(state, ping.time_s - t, turn_rate_rad_s)
         return ll
 
-    def ping_updates(self, state: FilterState, ping) -> float:
-        """Depth sensor, velocimeter and NAV fix at the ping; log-likelihood sum."""
+    def ping_updates(self, state: FilterState, ping, *, record: bool = True) -> float:
+        """Depth sensor, velocimeter and NAV fixes at the ping; log-likelihood sum.
+
+        ``record``: count the fixes in ``counts`` (the IMM counts its first model's).
+        """
         cfg = self.config
         n = state.x.size
         ll = 0.0
@@ -352,13 +354,15 @@ class AbeModel:
             H[0, state.eof] = h_a[0]
             r = self.noise.sigma_speed_mps**2 + self.representation_var(state.x[2])
             ll += self._update(state, -err, H, np.array([[r]]))[1]
-        if ping.fix is not None:
-            e, nn, s = ping.fix
+        for fix in ping.fixes:
+            # The fix carried to the ping by the INS: x[:2] + β lead = fix + offset.
             H = np.zeros((2, n))
             H[0, 0] = H[1, 1] = 1.0
-            nu = np.array([e, nn]) - state.x[:2]
-            ll += self._update(state, nu, H, np.eye(2) * s * s)[1]
-            if cfg.fix_resets_bias:
+            H[0, 6] = H[1, 7] = fix.lead_s
+            nu = fix.position_m - H @ state.x
+            ll += self._update(state, nu, H, np.eye(2) * fix.sigma_m**2)[1]
+            self.counts["nav_fixes_applied"] += int(record)
+        if ping.fixes and cfg.fix_resets_bias:
                 H = np.zeros((2, n))
                 H[0, 6] = H[1, 7] = 1.0
                 self._update(state, -state.x[BIAS], H, np.eye(2) * 1e-8)
@@ -478,7 +482,7 @@ class AbeModel:
             if self.config.representation_error and state.n_eof
             else np.zeros((len(ids), 3, 3))
         )
-        best, best_d2 = None, CHI2_3_99
+        best, best_d2 = None, GATE_CHI2
         for i, cid in enumerate(ids):
             h = pred.measurement()[i]
             if not np.all(np.isfinite(h)):
@@ -503,7 +507,7 @@ class AbeModel:
             self.counts["skipped_unlabelled_detections"] += 1
             return None
         point = np.array([state.x[0] + offset[0], state.x[1] + offset[1], offset[2]])
-        if not self.tentative.hit(k, point):
+        if self.tentative.hit(k, point) is None:
             return None
         cid = NEW_CONTACT_ID + self.counts["contacts_started_by_association"]
         self.counts["contacts_started_by_association"] += 1

@@ -6,7 +6,7 @@ contact it has mapped. Per ping:
 
 1. motion: β random-walks (sampled); the position moves by the logged INS
    displacement corrected by β, plus the odometry noise of
-   :func:`graphslam.factors.linear.odometry_sigmas` (FastSLAM 1.0), or — with
+   :func:`graphslam.missionlog.pings.displacement_sigmas` (FastSLAM 1.0), or — with
    ``proposal="fastslam2"`` — the position is sampled from the motion
    prior conditioned on the ping's detections of known contacts (the
    FastSLAM 2.0 proposal, linearized at the predicted pose);
@@ -54,26 +54,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from graphslam.acoustics.measurement import predict_fls
+from graphslam.backend.association import GATE_CHI2, NEW_CONTACT_ID, ConfirmationRule
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
-    CHI2_3_99,
     LOG_2PI,
-    NEW_CONTACT_ID,
-    SensorNoise,
-    check_config,
     check_log,
     config_dict,
     invert_arrival,
     measurement_cov,
-    ping_stream,
     profile_for,
     representation_cov,
     ssp_model,
     ssp_products,
 )
-from graphslam.factors.linear import odometry_sigmas
 from graphslam.missionlog import MissionLog
+from graphslam.missionlog.pings import SensorFigures, ping_stream
 from graphslam.units import wrap_pi
+from graphslam.validation import check_config
 
 PROPOSALS = ("fastslam1", "fastslam2")
 
@@ -116,7 +113,8 @@ class FastSlamConfig:
         off starts duplicates of the contacts it sees.
     confirm_hits, confirm_window_pings : int
         A contact started from a detection without track id is kept only if
-        it has ``confirm_hits`` hits within ``confirm_window_pings`` pings [2, 3].
+        it has ``confirm_hits`` hits within ``confirm_window_pings`` pings [3, 3: the
+        shared :class:`~graphslam.backend.association.ConfirmationRule`].
     outlier_nis : float
         A contact update with a larger NIS is skipped (its weight is the
         gate-boundary value) [100].
@@ -136,8 +134,8 @@ class FastSlamConfig:
     representation_error: bool = True
     association_radius_m: float = 100.0
     new_contact_separation_m: float = 20.0
-    confirm_hits: int = 2
-    confirm_window_pings: int = 3
+    confirm_hits: int = ConfirmationRule.hits
+    confirm_window_pings: int = ConfirmationRule.window_pings
     outlier_nis: float = 100.0
 
     def __post_init__(self) -> None:
@@ -364,7 +362,7 @@ class FastSlam:
             fixed_profile=cfg.fixed_profile,
         )
         self._model = model
-        noise = self._noise = SensorNoise.from_log(log)
+        noise = self._noise = SensorFigures.from_log(log)
         k_eof = model.n_coefficients
         a = np.zeros(k_eof)
         self._a_cov = np.diag(model.basis.prior_variance) if k_eof else np.zeros((0, 0))
@@ -392,8 +390,9 @@ class FastSlam:
             "contacts_started": 0,
             "contacts_pruned": 0,
             "resamplings": 0,
+            "nav_fixes_applied": 0,
         }
-        gate_ll = -0.5 * CHI2_3_99  # the new-contact hypothesis sits at the gate
+        gate_ll = -0.5 * GATE_CHI2  # the new-contact hypothesis sits at the gate
         t_start = time.perf_counter()
         for ping in ping_stream(log, fix_window_s=cfg.fix_window_s):
             t0 = time.perf_counter()
@@ -407,21 +406,16 @@ class FastSlam:
                 s0 = float(log.navfix.sigma_m[0])
                 parts.xy = np.array([e0, n0]) + s0 * rng.standard_normal((n, 2))
                 parts.bias = cfg.initial_bias_sigma_mps * rng.standard_normal((n, 2))
-                if ping.fix_index == 0 and cfg.fix_resets_bias:
+                if any(f.row == 0 for f in ping.fixes) and cfg.fix_resets_bias:
                     parts.bias[:] = 0.0
             else:
                 dt = ping.dt_s
-                sig = odometry_sigmas(
-                    dt,
-                    sigma_velocity_mps=noise.sigma_velocity_mps,
-                    sample_interval_s=noise.ins_interval_s,
-                    sigma_rw=noise.bias_random_walk,
-                )
+                sig = noise.displacement_sigmas(dt, ping.ins_sample_interval_s)
                 motion_var = sig[:2] ** 2
                 parts.xy = parts.xy + ping.odometry_m[:2] - parts.bias * dt
                 if cfg.proposal == "fastslam1":
                     parts.xy += sig[:2] * rng.standard_normal((n, 2))
-                parts.bias = parts.bias + noise.bias_random_walk * math.sqrt(
+                parts.bias = parts.bias + noise.bias_random_walk_mps_per_sqrt_s * math.sqrt(
                     dt
                 ) * rng.standard_normal((n, 2))
             # -- shared SSP: velocimeter ------------------------------------------
@@ -556,12 +550,16 @@ class FastSlam:
                 R = measurement_cov(arrival, noise.sigma_heading_rad)
                 parts.log_w[idx] += gate_ll - 0.5 * (np.linalg.slogdet(2.0 * R)[1] + 3 * LOG_2PI)
             # -- NAV fix --------------------------------------------------------------
-            if ping.fix is not None and not (k == 0 and ping.fix_index == 0):
-                fe, fn, fs = ping.fix
-                d = parts.xy - np.array([fe, fn])
-                parts.log_w += -0.5 * np.sum(d * d, axis=1) / fs**2
-                if cfg.fix_resets_bias:
-                    parts.bias[:] = 0.0
+            # (the first fix placed the cloud at ping 0: not applied twice)
+            fixes = [f for f in ping.fixes if not (k == 0 and f.row == 0)]
+            # (the first fix placed the cloud at ping 0: counted as applied)
+            counts["nav_fixes_applied"] += len(ping.fixes)
+            for fix in fixes:
+                # The fix carried to the ping by the INS: xy + β lead = fix + offset.
+                d = parts.xy + parts.bias * fix.lead_s - fix.position_m
+                parts.log_w += -0.5 * np.sum(d * d, axis=1) / fix.sigma_m**2
+            if fixes and cfg.fix_resets_bias:
+                parts.bias[:] = 0.0
             # -- prune unconfirmed contacts started from unlabelled detections -------
             if parts.active.size:
                 unl = np.array(unlabelled_slot, dtype=bool)[None, :]
@@ -680,7 +678,7 @@ class FastSlam:
             for m in np.flatnonzero(ok):
                 S = hl[m] @ parts.cP[cand_i[m], cand_j[m]] @ hl[m].T + rm[m]
                 d2 = float(nu[m] @ np.linalg.solve(S, nu[m]))
-                if d2 < CHI2_3_99:
+                if d2 < GATE_CHI2:
                     ll = -0.5 * (d2 + np.linalg.slogdet(S)[1])
                     if ll > best_ll[cand_i[m]]:
                         best_ll[cand_i[m]], best_j[cand_i[m]] = ll, cand_j[m]

@@ -31,9 +31,11 @@ import numpy as np
 from scipy.special import logsumexp
 
 from graphslam.backend.estimate import Estimate
-from graphslam.baselines.common import check_config, check_log, ping_stream
+from graphslam.baselines.common import check_log
 from graphslam.baselines.ekf import AbeModel, EkfConfig, FilterState, _Recorder, process_detection
 from graphslam.missionlog import MissionLog
+from graphslam.missionlog.pings import ping_stream
+from graphslam.validation import check_config
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -201,7 +203,7 @@ class Imm:
                     ll[j] += abe.propagate(states[j], ping, t_prev, float(rates[j]))
             t_prev = ping.time_s
             for j in range(m):
-                ll[j] += abe.ping_updates(states[j], ping)
+                ll[j] += abe.ping_updates(states[j], ping, record=j == 0)
             if cfg.ekf.use_sonar:
                 order = [int(i) for i in np.argsort(-c_bar, kind="stable")]
                 for arrival, did in zip(ping.arrivals, ping.detection_id, strict=True):

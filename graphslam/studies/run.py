@@ -13,7 +13,7 @@ import json
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 
@@ -21,43 +21,18 @@ import numpy as np
 
 from graphslam.backend.chart import grid_chart, soundings, write_chart
 from graphslam.backend.estimate import Estimate
-from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
-from graphslam.backend.metrics import dead_reckoning_estimate, metrics, metrics_table
+from graphslam.backend.graph import SmootherConfig
+from graphslam.backend.metrics import metrics, metrics_table
 from graphslam.backend.screening import screen
-from graphslam.baselines.contract import run_baseline
+from graphslam.baselines.contract import METHODS as REGISTRY
+from graphslam.baselines.contract import run_method
 from graphslam.missionlog import MissionLog
 
 log_ = logging.getLogger(__name__)
 
 
-def _dead_reckoning(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
-    return dead_reckoning_estimate(log.without_truth())
-
-
-def _isam2(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
-    return smooth_online(log, config, progress=progress)
-
-
-def _batch(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
-    return smooth_batch(log, config)
-
-
-def _fixed_lag(log: MissionLog, config: SmootherConfig, progress) -> Estimate:
-    lag = config.fixed_lag_s if config.fixed_lag_s is not None else FIXED_LAG_S
-    return smooth_online(log, replace(config, fixed_lag_s=lag), progress=progress)
-
-
-FIXED_LAG_S = 60.0  # default window of the "fixed-lag" method (s)
-METHODS: dict[str, Callable] = {
-    "dead-reckoning": _dead_reckoning,
-    "isam2": _isam2,
-    "fixed-lag": _fixed_lag,
-    "batch": _batch,
-    # The seed's estimators (graphslam.baselines), with the smoother's SSP model and fix handling.
-    "abe-ekf": partial(run_baseline, "abe-ekf"),
-    "imm": partial(run_baseline, "imm"),
-    "fastslam": partial(run_baseline, "fastslam"),
-}
+# Every method of the estimator registry, as a callable (log, smoother config, progress).
+METHODS: dict[str, Callable] = {name: partial(run_method, name) for name in REGISTRY}
 
 
 @dataclass(frozen=True, kw_only=True)

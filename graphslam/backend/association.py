@@ -1,0 +1,137 @@
+"""Data association shared by every estimator: the gate, tentative contacts, their confirmation.
+
+Detections without the sonar's track id (``detection_id`` −1, false alarms
+among them) are associated the same way by the smoother
+(:class:`graphslam.backend.graph.GraphBuilder`), the ABE EKF, the IMM and
+FastSLAM:
+
+- **Gate.** A detection joins the known contact of smallest innovation
+  distance d² = νᵀ S⁻¹ ν when d² < :data:`GATE_CHI2` (the 99 % quantile of
+  χ² with 3 degrees of freedom: τ, θ, φ). S is each estimator's own (the
+  smoother's contact spread ``association_sigma_m``, a filter's state
+  covariance).
+- **Tentative contacts.** An unassociated detection is inverted to a point;
+  a point within ``radius_m`` (horizontally) of a tentative contact extends
+  it (the tentative point becomes the mean of the two), otherwise it starts
+  one. A tentative contact with ``hits`` detections, none more than
+  ``window_pings`` after the one before, is confirmed: it becomes a contact
+  with an id from :data:`NEW_CONTACT_ID` up. Tentatives with no hit for
+  more than ``window_pings`` pings are forgotten: false alarms rarely repeat
+  at one place, so they die here.
+
+How each estimator starts and updates a confirmed contact is its own
+business; which detections make one is decided here, once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+# chi2(3) 99 % quantile: the innovation gate of every estimator.
+GATE_PROBABILITY = 0.99
+GATE_CHI2 = float(chi2.ppf(GATE_PROBABILITY, 3))
+# Ids of contacts started by association (the sonar's own ids lie below).
+NEW_CONTACT_ID = 1_000_000
+
+
+@dataclass(frozen=True, kw_only=True)
+class ConfirmationRule:
+    """When unassociated detections at one place become a contact (defaults in brackets).
+
+    Parameters
+    ----------
+    radius_m : float
+        How close (m, horizontally) two inversions must fall to be one
+        tentative contact [40].
+    hits : int
+        Detections that confirm it [3]. With 2, pairs of false alarms (0.5
+        per ping in the seed's scenarios) started spurious contacts whose
+        later false-alarm associations dragged the track (one
+        seed-5.2-revisit log: the bias estimate jumped 0.7 m/s and the final
+        error reached 137 m; 1.6 m RMSE and 9.4 m final with 3).
+    window_pings : int
+        Most pings between consecutive hits of one tentative contact [3].
+    """
+
+    radius_m: float = 40.0
+    hits: int = 3
+    window_pings: int = 3
+
+    @classmethod
+    def of(cls, config) -> ConfirmationRule:
+        """The rule of an estimator's config (``tentative_radius_m``, ``confirm_hits``,
+        ``confirm_window_pings``: the same fields in every estimator's config)."""
+        return cls(
+            radius_m=config.tentative_radius_m,
+            hits=config.confirm_hits,
+            window_pings=config.confirm_window_pings,
+        )
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        if not (isinstance(self.radius_m, int | float) and math.isfinite(self.radius_m)
+                and self.radius_m > 0):  # fmt: skip
+            raise ValueError(f"{name}.radius_m = {self.radius_m!r} must be a finite number > 0")
+        for f in ("hits", "window_pings"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}.{f} = {v!r} must be an integer >= 1")
+
+
+@dataclass(eq=False)
+class Tentative:
+    """A tentative contact: its point and the detections (``(ping, payload)``) that made it."""
+
+    point_m: np.ndarray
+    hits: list = field(default_factory=list)
+    last_ping: int = 0
+
+
+@dataclass
+class TentativeContacts:
+    """Unassociated detections waiting for confirmation (:class:`ConfirmationRule`).
+
+    >>> t = TentativeContacts(ConfirmationRule(hits=2))
+    >>> t.hit(0, np.array([0.0, 0.0, 50.0]), "a") is None
+    True
+    >>> confirmed = t.hit(1, np.array([10.0, 0.0, 52.0]), "b")
+    >>> confirmed.point_m.tolist(), [p for _, p in confirmed.hits], len(t.items)
+    ([5.0, 0.0, 51.0], ['a', 'b'], 0)
+    """
+
+    rule: ConfirmationRule = field(default_factory=ConfirmationRule)
+    items: list[Tentative] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def forget_before(self, k: int) -> None:
+        """Drop the hits of pings before ``k`` (and tentatives left with none)."""
+        for t in self.items:
+            t.hits = [hit for hit in t.hits if hit[0] >= k]
+        self.items = [t for t in self.items if t.hits]
+
+    def hit(self, k: int, point_m, payload=None) -> Tentative | None:
+        """Record the inversion of a detection at ping ``k``; the tentative it confirms, if any.
+
+        ``point_m`` is absolute (east, north, depth); ``payload`` is kept with
+        the hit (the smoother stores the detection itself).
+        """
+        rule = self.rule
+        point_m = np.asarray(point_m, dtype=float)
+        self.items = [t for t in self.items if k - t.last_ping <= rule.window_pings]
+        for t in self.items:
+            if np.linalg.norm(t.point_m[:2] - point_m[:2]) < rule.radius_m:
+                t.hits.append((k, payload))
+                t.point_m = 0.5 * (t.point_m + point_m)
+                t.last_ping = k
+                if len(t.hits) >= rule.hits:
+                    self.items = [u for u in self.items if u is not t]
+                    return t
+                return None
+        self.items.append(Tentative(point_m=point_m, hits=[(k, payload)], last_ping=k))
+        return None

@@ -1,0 +1,508 @@
+"""The mission log read ping by ping: one record per ping, one rule for what belongs to it.
+
+Every estimator — the factor-graph builder, the ABE EKF, the IMM, FastSLAM —
+and the online journal read a log through :func:`ping_stream`, so that a
+comparison runs on the same measurements taken by the same rules:
+
+- **INS.** The logged velocity (which still contains the INS bias β) is
+  integrated between consecutive ping times by the trapezoid rule, linear
+  between samples and constant beyond the table (:class:`VelocityIntegral`);
+  the INS samples in (t_{k-1}, t_k] are listed for filters that update on
+  each. The white part of the displacement's noise integrates over the INS
+  sample interval, or over the longest gap between the samples bracketing
+  the interval when that exceeds 2.5 nominal intervals (the velocity is
+  interpolated across a gap, so its error no longer averages out:
+  docs/faults.md). Heading: the unwrapped INS heading, interpolated.
+- **Depth sensor, velocimeter.** Interpolated at the ping time; NaN when the
+  log has no such table.
+- **NAV fixes.** Each fix belongs to exactly one ping: the one nearest to it
+  in time (the earlier on a tie), and only if within ``fix_window_s``. A
+  fix taken between pings is carried to its ping through the INS:
+  position at the ping = fix + ∫ v dt − β (t_k − t_fix), so a consumer
+  applies ``X_k[:2] + β lead_s = fix + ins_offset_m`` with the fix's σ grown
+  by the INS displacement noise over ``|lead_s|`` (``sigma_m`` here is that
+  total; ``fix_sigma_m`` the fix's own). A ping may carry several fixes;
+  each is applied once, by every estimator.
+- **FLS.** The ping's detections (rows sorted by ping, as the log stores
+  them) as :class:`~graphslam.acoustics.model.FlsArrival` seen at the ping's
+  heading, with the sonar's track id (−1 without), and the rows of its
+  bottom fan.
+
+The sensor figures (noise σ) come from :class:`SensorFigures`, read once
+from the log's metadata with one policy for missing values.
+Screening (dropping impossible rows) is the backend's business and happens
+before a stream is made (:func:`graphslam.backend.screening.screen`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from graphslam.acoustics.model import FlsArrival
+from graphslam.missionlog.records import MissionLog
+
+# (field, sensor group, metadata key, default used when the log does not say)
+FIGURES = (
+    ("sigma_velocity_mps", "ins", "sigma_velocity_mps", 0.01),
+    ("bias_random_walk_mps_per_sqrt_s", "ins", "bias_random_walk_mps_per_sqrt_s", 0.01),
+    ("sigma_heading_rad", "ins", "sigma_heading_rad", 0.0),
+    ("sigma_depth_m", "depth", "sigma_m", 0.1),
+    ("sigma_speed_mps", "velocimeter", "sigma_mps", 0.02),
+    ("sigma_time_s", "fls", "sigma_time_s", 2e-4),
+    ("sigma_elevation_rad", "fls", "sigma_elevation_rad", 0.005),
+    ("sigma_bearing_rad", "fls", "sigma_bearing_rad", 0.005),
+)
+# An INS gap: the longest interval between samples when it exceeds this many nominal ones.
+INS_GAP_FACTOR = 2.5
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorFigures:
+    """The sensor noise figures every estimator uses, read once from the log's metadata.
+
+    One policy for every key (group and key in :data:`FIGURES`): a key the
+    log does not give takes its default and is named in ``defaults_used``
+    (the estimators report it among their faults); a key present with a
+    value that is not a finite number ≥ 0 is an error naming it.
+
+    Attributes
+    ----------
+    sigma_velocity_mps : float
+        INS velocity white noise per sample (m/s) [ins.sigma_velocity_mps, 0.01].
+    bias_random_walk_mps_per_sqrt_s : float
+        INS bias random walk (m/s/√s) [ins.bias_random_walk_mps_per_sqrt_s, 0.01].
+    sigma_heading_rad : float
+        INS heading 1σ (rad) [ins.sigma_heading_rad, 0].
+    sigma_depth_m : float
+        Depth sensor 1σ (m) [depth.sigma_m, 0.1].
+    sigma_speed_mps : float
+        Velocimeter 1σ (m/s) [velocimeter.sigma_mps, 0.02].
+    sigma_time_s, sigma_elevation_rad, sigma_bearing_rad : float
+        FLS 1σ of a bottom-fan return's two-way time (s), elevation and
+        bearing (rad) [fls.*, 2e-4, 0.005, 0.005]; detections carry their own.
+    ins_interval_s : float
+        Median INS sample interval (s) [1 without two samples].
+    defaults_used : tuple of str
+        ``"group.key"`` of every figure the log did not give.
+    """
+
+    sigma_velocity_mps: float
+    bias_random_walk_mps_per_sqrt_s: float
+    sigma_heading_rad: float
+    sigma_depth_m: float
+    sigma_speed_mps: float
+    sigma_time_s: float
+    sigma_elevation_rad: float
+    sigma_bearing_rad: float
+    ins_interval_s: float
+    defaults_used: tuple[str, ...] = ()
+
+    @classmethod
+    def from_log(cls, log: MissionLog) -> SensorFigures:
+        values, defaulted = {}, []
+        for name, group, key, default in FIGURES:
+            settings = log.sensors.get(group, {})
+            if key not in settings:
+                values[name] = default
+                defaulted.append(f"{group}.{key}")
+                continue
+            raw = settings[key]
+            try:
+                value = float(raw)
+            except (TypeError, ValueError):
+                value = math.nan
+            if not (math.isfinite(value) and value >= 0.0) or isinstance(raw, bool):
+                raise ValueError(
+                    f"mission log sensors[{group!r}][{key!r}] = {raw!r}: "
+                    "must be a finite number >= 0"
+                )
+            values[name] = value
+        dt = np.diff(log.ins.time_s)
+        interval = float(np.median(dt)) if dt.size else 1.0
+        return cls(**values, ins_interval_s=interval, defaults_used=tuple(defaulted))
+
+    def displacement_sigmas(self, dt_s: float, sample_interval_s: float | None = None):
+        """1σ of an INS displacement over ``dt_s`` (east, north, depth) (m).
+
+        White velocity noise σ_v on samples every Δt_s integrates to
+        σ_v √(Δt_s dt); a bias that random-walks at σ_rw inside the interval
+        adds σ_rw √(dt³/3) horizontally (a factor or filter step holds β
+        constant over it). ``sample_interval_s`` defaults to the nominal one.
+        """
+        return displacement_sigmas(
+            dt_s,
+            sigma_velocity_mps=self.sigma_velocity_mps,
+            sample_interval_s=sample_interval_s or self.ins_interval_s,
+            sigma_rw=self.bias_random_walk_mps_per_sqrt_s,
+        )
+
+
+def displacement_sigmas(dt_s: float, *, sigma_velocity_mps, sample_interval_s, sigma_rw):
+    """1σ of the dead-reckoned displacement over ``dt_s`` (east, north, depth) (m).
+
+    See :meth:`SensorFigures.displacement_sigmas`.
+    """
+    dt_s = abs(float(dt_s))
+    white = np.asarray(sigma_velocity_mps, dtype=float) * np.sqrt(sample_interval_s * dt_s)
+    walk = float(sigma_rw) * np.sqrt(dt_s**3 / 3.0)
+    out = np.broadcast_to(white, (3,)).astype(float).copy()
+    out[:2] = np.hypot(out[:2], walk)
+    return np.maximum(out, 1e-6)
+
+
+@dataclass(frozen=True, eq=False)
+class VelocityIntegral:
+    """∫ v dt of a sampled velocity: linear between samples, constant outside them.
+
+    Built once from the samples (the trapezoid rule's cumulative sum);
+    :meth:`between` is then O(log n) for any interval, the same as the
+    trapezoid over the samples inside it with its ends interpolated.
+
+    Examples
+    --------
+    >>> w = VelocityIntegral.of([0.0, 1.0, 2.0], [0.0, 2.0, 2.0])
+    >>> w.between(0.5, 1.5), w.between(-1.0, 0.0), w.between(2.0, 3.0)
+    (1.75, 0.0, 2.0)
+    """
+
+    time_s: np.ndarray
+    velocity: np.ndarray
+    cumulative: np.ndarray  # ∫ from time_s[0] to each sample
+
+    @classmethod
+    def of(cls, time_s, velocity) -> VelocityIntegral:
+        t = np.asarray(time_s, dtype=float)
+        v = np.asarray(velocity, dtype=float)
+        steps = 0.5 * (v[1:] + v[:-1]) * np.diff(t)
+        return cls(time_s=t, velocity=v, cumulative=np.concatenate([[0.0], np.cumsum(steps)]))
+
+    def _from_start(self, x: float) -> float:
+        t, v = self.time_s, self.velocity
+        if x <= t[0]:
+            return (x - t[0]) * v[0]
+        if x >= t[-1]:
+            return self.cumulative[-1] + (x - t[-1]) * v[-1]
+        j = int(np.searchsorted(t, x, side="right")) - 1
+        vx = v[j] + (v[j + 1] - v[j]) * (x - t[j]) / (t[j + 1] - t[j])
+        return self.cumulative[j] + 0.5 * (v[j] + vx) * (x - t[j])
+
+    def between(self, t0: float, t1: float) -> float:
+        """∫ v dt over [t0, t1]."""
+        return float(self._from_start(float(t1)) - self._from_start(float(t0)))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FixSample:
+    """One NAV fix as it applies to its ping (see the module's rule).
+
+    Attributes
+    ----------
+    row : int
+        Its row in the log's NAV fix table.
+    time_s, east_m, north_m : float
+        As logged.
+    fix_sigma_m : float
+        The fix's own 1σ per horizontal axis (m).
+    lead_s : float
+        Ping time minus fix time (s); 0 for a fix taken at the ping.
+    ins_offset_m : ndarray, shape (2,)
+        Logged-velocity displacement (east, north) from the fix time to the
+        ping time (m); it contains β ``lead_s``.
+    sigma_m : float
+        1σ of ``fix + ins_offset_m`` as a position at the ping: the fix's own
+        with the INS displacement noise over ``|lead_s|``.
+    """
+
+    row: int
+    time_s: float
+    east_m: float
+    north_m: float
+    fix_sigma_m: float
+    lead_s: float
+    ins_offset_m: np.ndarray
+    sigma_m: float
+
+    @property
+    def position_m(self) -> np.ndarray:
+        """The fix carried to the ping time, before the bias correction (east, north)."""
+        return np.array([self.east_m, self.north_m]) + self.ins_offset_m
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PingData:
+    """Everything measured for one ping, as plain numbers (the module's rule).
+
+    Attributes
+    ----------
+    index : int
+        Ping index k.
+    time_s : float
+    previous_time_s : float
+        Time of ping k − 1 (NaN at k = 0).
+    dt_s : float
+        Time since the previous ping (0 at k = 0).
+    odometry_m : ndarray, shape (3,)
+        The logged velocity integrated from the previous ping (zeros at k = 0).
+    ins_sample_interval_s : float
+        The interval the displacement's white noise integrates over (s).
+    ins_time_s : ndarray, shape (n,)
+        INS samples in (t_{k-1}, t_k] (at k = 0 the last one at or before t_0).
+    ins_velocity_mps : ndarray, shape (n, 3)
+        Their logged velocity (east, north, down), which contains β (m/s).
+    depth_m, speed_mps : float
+        Depth sensor and velocimeter at the ping (NaN without the table).
+    heading_rad : float
+        INS heading at the ping (unwrapped interpolation).
+    fixes : tuple of FixSample
+        The NAV fixes that belong to this ping.
+    arrivals : tuple of FlsArrival
+        The ping's detections.
+    detection_id : ndarray of int, shape (len(arrivals),)
+        The sonar's track id of each arrival, −1 without.
+    fan_rows : ndarray of int
+        Rows of the log's fan table for this ping.
+    """
+
+    index: int
+    time_s: float
+    previous_time_s: float
+    dt_s: float
+    odometry_m: np.ndarray
+    ins_sample_interval_s: float
+    ins_time_s: np.ndarray
+    ins_velocity_mps: np.ndarray
+    depth_m: float
+    speed_mps: float
+    heading_rad: float
+    fixes: tuple[FixSample, ...]
+    arrivals: tuple[FlsArrival, ...]
+    detection_id: np.ndarray
+    fan_rows: np.ndarray
+
+    def to_record(self, log: MissionLog) -> dict:
+        """The ping as a plain, JSON-ready record (the online journal's ping record).
+
+        Every number an estimator reads for this ping: the derived values
+        above, each fix, each detection, and the ping's bottom-fan returns
+        (from ``log``, the log this ping was read from).
+        """
+        fan = log.fan
+        rows = self.fan_rows
+        return {
+            "kind": "ping",
+            "ping": int(self.index),
+            "time_s": self.time_s,
+            "previous_time_s": _plain_float(self.previous_time_s),
+            "odometry_m": self.odometry_m.tolist(),
+            "ins_sample_interval_s": self.ins_sample_interval_s,
+            "ins_time_s": self.ins_time_s.tolist(),
+            "ins_velocity_mps": self.ins_velocity_mps.tolist(),
+            "depth_m": _plain_float(self.depth_m),
+            "speed_mps": _plain_float(self.speed_mps),
+            "heading_rad": self.heading_rad,
+            "fixes": [
+                {
+                    "row": f.row,
+                    "time_s": f.time_s,
+                    "east_m": f.east_m,
+                    "north_m": f.north_m,
+                    "fix_sigma_m": f.fix_sigma_m,
+                    "lead_s": f.lead_s,
+                    "ins_offset_m": f.ins_offset_m.tolist(),
+                }
+                for f in self.fixes
+            ],
+            "detections": [
+                {
+                    "row": a.row,
+                    "detection_id": int(i),
+                    "two_way_time_s": a.two_way_time_s,
+                    "elevation_rad": a.elevation_rad,
+                    "bearing_rad": a.bearing_rad,
+                    "sigma_time_s": a.sigma_time_s,
+                    "sigma_elevation_rad": a.sigma_elevation_rad,
+                    "sigma_bearing_rad": a.sigma_bearing_rad,
+                }
+                for a, i in zip(self.arrivals, self.detection_id.tolist(), strict=True)
+            ],
+            "fan": {
+                "row": rows.tolist(),
+                "two_way_time_s": fan.two_way_time_s[rows].tolist(),
+                "elevation_rad": fan.elevation_rad[rows].tolist(),
+                "bearing_rad": fan.bearing_rad[rows].tolist(),
+            },
+        }
+
+
+def _plain_float(value: float):
+    return None if not math.isfinite(value) else float(value)
+
+
+def fix_assignment(
+    fix_time_s: np.ndarray, ping_time_s: np.ndarray, fix_window_s: float
+) -> np.ndarray:
+    """The ping each NAV fix belongs to (−1: none within the window).
+
+    The nearest ping in time, the earlier on a tie, if within ``fix_window_s``.
+
+    >>> fix_assignment(np.array([0.0, 8.4, 8.25, 30.0]), np.array([0.0, 7.5, 9.0]), 1.0)
+    array([ 0,  2,  1, -1])
+    """
+    fix_time_s = np.asarray(fix_time_s, dtype=float)
+    ping_time_s = np.asarray(ping_time_s, dtype=float)
+    if ping_time_s.size == 0:
+        return np.full(fix_time_s.size, -1, dtype=int)
+    right = np.clip(np.searchsorted(ping_time_s, fix_time_s, side="left"), 0, ping_time_s.size - 1)
+    left = np.clip(right - 1, 0, ping_time_s.size - 1)
+    d_left = np.abs(fix_time_s - ping_time_s[left])
+    d_right = np.abs(ping_time_s[right] - fix_time_s)
+    nearest = np.where(d_left <= d_right, left, right)
+    gap = np.abs(ping_time_s[nearest] - fix_time_s)
+    return np.where(gap <= fix_window_s, nearest, -1).astype(int)
+
+
+class PingStream:
+    """The log's pings as :class:`PingData`, by index or in order (see the module's rule).
+
+    Parameters
+    ----------
+    log : MissionLog
+        A screened log (time-ordered tables).
+    fix_window_s : float
+        A NAV fix belongs to its nearest ping when within this time (s).
+    figures : SensorFigures, optional
+        Default: read from ``log``.
+    """
+
+    def __init__(
+        self, log: MissionLog, *, fix_window_s: float, figures: SensorFigures | None = None
+    ) -> None:
+        self.log = log
+        self.figures = figures or SensorFigures.from_log(log)
+        self.fix_window_s = float(fix_window_s)
+        ins = log.ins
+        self._ins_t = ins.time_s
+        self._vel = np.column_stack(
+            [ins.velocity_east_mps, ins.velocity_north_mps, ins.velocity_down_mps]
+        )
+        self._integrals = [VelocityIntegral.of(ins.time_s, self._vel[:, i]) for i in range(3)]
+        self._heading = np.unwrap(ins.heading_rad)
+        n_ping = len(log.pings)
+        self._det_rows = np.split(
+            np.arange(len(log.detections)),
+            np.searchsorted(log.detections.ping_index, np.arange(1, n_ping)),
+        )
+        self._fan_rows = np.split(
+            np.arange(len(log.fan)), np.searchsorted(log.fan.ping_index, np.arange(1, n_ping))
+        )
+        owner = fix_assignment(log.navfix.time_s, log.pings.time_s, self.fix_window_s)
+        self._fixes_of: dict[int, list[int]] = {}
+        for i, k in enumerate(owner.tolist()):
+            if k >= 0:
+                self._fixes_of.setdefault(k, []).append(i)
+
+    def __len__(self) -> int:
+        return len(self.log.pings)
+
+    def __iter__(self) -> Iterator[PingData]:
+        for k in range(len(self)):
+            yield self[k]
+
+    def displacement(self, t0: float, t1: float) -> np.ndarray:
+        """The logged velocity integrated over [t0, t1] (east, north, down) (m)."""
+        return np.array([w.between(t0, t1) for w in self._integrals])
+
+    def sample_interval(self, t0: float, t1: float) -> float:
+        """The interval the INS displacement noise over [t0, t1] integrates over (s)."""
+        t = self._ins_t
+        nominal = self.figures.ins_interval_s
+        if t.size < 2:
+            return nominal
+        i0 = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
+        i1 = min(int(np.searchsorted(t, t1, side="left")), t.size - 1)
+        longest = float(np.diff(t[i0 : i1 + 1]).max(initial=0.0))
+        return longest if longest > INS_GAP_FACTOR * nominal else nominal
+
+    def heading_at(self, t: float) -> float:
+        return float(np.interp(t, self._ins_t, self._heading))
+
+    def __getitem__(self, k: int) -> PingData:
+        log = self.log
+        k = int(k)
+        if not 0 <= k < len(self):
+            raise IndexError(f"ping {k} is not in the log (0..{len(self) - 1})")
+        t = float(log.pings.time_s[k])
+        t_ins = self._ins_t
+        if k == 0:
+            t_prev, dt = math.nan, 0.0
+            odometry = np.zeros(3)
+            sel = np.flatnonzero(t_ins <= t)[-1:]
+            interval = self.figures.ins_interval_s
+        else:
+            t_prev = float(log.pings.time_s[k - 1])
+            dt = t - t_prev
+            odometry = self.displacement(t_prev, t)
+            sel = np.arange(
+                np.searchsorted(t_ins, t_prev, side="right"), np.searchsorted(t_ins, t, "right")
+            )
+            interval = self.sample_interval(t_prev, t)
+        depth = (
+            float(np.interp(t, log.depth.time_s, log.depth.depth_m)) if len(log.depth) else math.nan
+        )
+        vel = log.velocimeter
+        speed = float(np.interp(t, vel.time_s, vel.speed_mps)) if len(vel) else math.nan
+        heading = self.heading_at(t)
+        det = log.detections
+        rows = self._det_rows[k]
+        return PingData(
+            index=k,
+            time_s=t,
+            previous_time_s=t_prev,
+            dt_s=dt,
+            odometry_m=odometry,
+            ins_sample_interval_s=interval,
+            ins_time_s=t_ins[sel].copy(),
+            ins_velocity_mps=self._vel[sel].copy(),
+            depth_m=depth,
+            speed_mps=speed,
+            heading_rad=heading,
+            fixes=tuple(self._fix(i, t) for i in self._fixes_of.get(k, ())),
+            arrivals=tuple(FlsArrival.from_row(det, int(r), heading) for r in rows),
+            detection_id=np.asarray(det.detection_id[rows], dtype=int),
+            fan_rows=self._fan_rows[k],
+        )
+
+    def _fix(self, i: int, t_ping: float) -> FixSample:
+        nav = self.log.navfix
+        t_fix = float(nav.time_s[i])
+        lead = t_ping - t_fix
+        own = float(nav.sigma_m[i])
+        sigma = own
+        offset = np.zeros(2)
+        if lead != 0.0:
+            offset = self.displacement(t_fix, t_ping)[:2]
+            carry = self.figures.displacement_sigmas(
+                lead, self.sample_interval(min(t_fix, t_ping), max(t_fix, t_ping))
+            )[0]
+            sigma = float(math.hypot(own, carry))
+        return FixSample(
+            row=i,
+            time_s=t_fix,
+            east_m=float(nav.east_m[i]),
+            north_m=float(nav.north_m[i]),
+            fix_sigma_m=own,
+            lead_s=lead,
+            ins_offset_m=offset,
+            sigma_m=sigma,
+        )
+
+
+def ping_stream(
+    log: MissionLog, *, fix_window_s: float, figures: SensorFigures | None = None
+) -> PingStream:
+    """The log as one :class:`PingData` per ping (:class:`PingStream`; the module's rule)."""
+    return PingStream(log, fix_window_s=fix_window_s, figures=figures)
