@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import SoundSpeedProfile, build_eof_basis
-from graphslam.backend.graph import GraphBuilder, SmootherConfig, _eof_transfer, smooth_online
+from graphslam.backend.graph import GraphBuilder, SmootherConfig, eof_transfer, smooth_online
 from graphslam.factors.keys import A
 from graphslam.scenarios.config import load_scenario
 
@@ -43,7 +43,7 @@ def test_transfer_projects_the_old_profile_onto_the_new_basis():
 
     old = build_eof_basis(casts(z_old, 1530.0), n_modes=4)
     new = build_eof_basis(casts(z_new, 1520.0), n_modes=3)
-    transfer, offset = _eof_transfer(old, new)
+    transfer, offset = eof_transfer(old, new)
     assert transfer.shape == (3, 4)
     assert offset.shape == (3,)
     a = rng.normal(0, 2, 4)
@@ -74,7 +74,7 @@ def test_a_crossing_factor_ties_the_two_epochs(crossing_log):
             if set(f.keys()) == {A(0), A(1)}:
                 crossing = f
     assert crossing is not None
-    transfer, offset = _eof_transfer(builder.model_of(0).basis, builder.model_of(1).basis)
+    transfer, offset = eof_transfer(builder.model_of(0).basis, builder.model_of(1).basis)
     # Initialized as the old profile carried over: the factor's error is zero there.
     assert_allclose(values.atVector(A(1)), transfer @ values.atVector(A(0)) + offset, atol=1e-9)
     assert crossing.error(values) < 1e-12

@@ -248,9 +248,9 @@ def test_batch_with_the_acoustic_block_is_lm_on_the_whole_graph(log):
     holding them as GTSAM factors: the same errors at every accepted step."""
     from graphslam.backend.graph import (
         GraphBuilder,
-        _levenberg_marquardt,
         batch_ordering,
         build_batch,
+        levenberg_marquardt,
         with_acoustic,
     )
     from graphslam.factors.acoustic import AcousticBlock
@@ -264,8 +264,8 @@ def test_batch_with_the_acoustic_block_is_lm_on_the_whole_graph(log):
     assert with_acoustic(rest, terms_rest).size() == whole_graph.size()
     ordering = batch_ordering(rest, terms_rest)
     assert ordering.size() == values.size()
-    whole, ref = _levenberg_marquardt(whole_graph, values, max_iterations=10)
-    split, got = _levenberg_marquardt(
+    whole, ref = levenberg_marquardt(whole_graph, values, max_iterations=10)
+    split, got = levenberg_marquardt(
         rest, values_rest, block=AcousticBlock(terms_rest), ordering=ordering, max_iterations=10
     )
     assert got["batch_iterations"] == ref["batch_iterations"]

@@ -16,15 +16,13 @@ from test_journal import SUMMER, WINTER, mission
 
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.graph import (
-    WEAK_PRIOR_SIGMA,
     GraphBuilder,
     SmootherConfig,
-    _merged,
-    _RecoveringSolver,
     build_ssp_model,
     relinearization_thresholds,
     smooth_online,
 )
+from graphslam.backend.online import WEAK_PRIOR_SIGMA, _merged, _RecoveringSolver
 from graphslam.factors import linear
 from graphslam.factors.keys import B, L, X
 from graphslam.missionlog import DepthTable
@@ -252,7 +250,7 @@ def test_a_ping_that_no_remedy_can_solve_is_dropped_and_logged(caplog):
 def test_batch_lm_rejects_a_step_into_values_a_factor_refuses():
     """A factor that raises at the trial values (as an EOF step to a profile outside the
     physical speeds does) makes LM reject the step and shrink it, not crash."""
-    from graphslam.backend.graph import _levenberg_marquardt
+    from graphslam.backend.graph import levenberg_marquardt
 
     def refuses_beyond_five(this, values, H):
         x = values.atVector(this.keys()[0])
@@ -266,7 +264,7 @@ def test_batch_lm_rejects_a_step_into_values_a_factor_refuses():
     graph.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [X(0)], refuses_beyond_five))
     values = gtsam.Values()
     values.insert(X(0), np.zeros(1))
-    result, summary = _levenberg_marquardt(graph, values, max_iterations=20)
+    result, summary = levenberg_marquardt(graph, values, max_iterations=20)
     x = float(result.atVector(X(0))[0])
     assert 4.0 < x <= 5.0  # as far as it may go
     assert summary["batch_error"] < summary["batch_initial_error"]

@@ -25,8 +25,9 @@ import numpy as np
 
 from graphslam.acoustics.model import FlsArrival, SspModel
 from graphslam.acoustics.raytrace import invert
+from graphslam.backend.config import SmootherConfig
 from graphslam.backend.dead_reckoning import dead_reckoning
-from graphslam.backend.graph import SmootherConfig, build_ssp_model
+from graphslam.backend.ssp_model import build_ssp_model
 from graphslam.missionlog import MissionLog
 
 LOG_2PI = math.log(2.0 * math.pi)

@@ -1,0 +1,359 @@
+"""The online smoother: iSAM2 with one update per ping, or its fixed-lag form, with recovery.
+
+:func:`smooth_online` feeds each ping's factors (:class:`~graphslam.backend.builder.GraphBuilder`)
+to :class:`_RecoveringSolver` (ordered, deterministic, logged remedies for a
+failed update), journals each ping before it is used (crash-safe resume,
+:mod:`graphslam.backend.journal`) and measures the latency per ping.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, replace
+
+import gtsam
+import numpy as np
+
+from graphslam.backend.builder import GraphBuilder
+from graphslam.backend.config import SmootherConfig
+from graphslam.backend.estimate import Estimate
+from graphslam.backend.journal import (
+    Journal,
+    JournalError,
+    encode_record,
+    header_record,
+)
+from graphslam.backend.products import estimate_products, safe_marginal
+from graphslam.factors.keys import A
+from graphslam.missionlog import MissionLog
+
+log_ = logging.getLogger(__name__)
+
+
+def relinearization_thresholds(config: SmootherConfig, eof_modes=()):
+    """``config.relinearize_threshold`` as iSAM2 takes it: a float or a ``ISAM2ThresholdMap``.
+
+    ``eof_modes`` are the coefficient counts of the graph's EOF epochs: the
+    map holds one vector per key letter, so epochs of different sizes (an
+    EOF-group crossing) fall back to the smallest threshold on everything.
+    """
+    spec = config.relinearize_threshold
+    if isinstance(spec, int | float):
+        return float(spec)
+    by_kind = dict(spec)
+    modes = set(eof_modes)
+    if len(modes) > 1:
+        return float(min(by_kind.values()))
+    half_patch = 0.5 * float(config.seabed_patch_m)
+    dims = {"x": 3, "l": 3, "b": 2, "a": modes.pop() if modes else 1}
+    out = gtsam.ISAM2ThresholdMap()
+    for kind, dim in dims.items():
+        out.insert((kind, np.full(dim, float(by_kind[kind]))))
+    d = float(by_kind["s"])
+    out.insert(("s", np.array([d, d / half_patch, d / half_patch])))
+    return out
+
+
+def isam_params(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2Params:
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(relinearization_thresholds(config, eof_modes))
+    params.relinearizeSkip = 1
+    params.setFactorization(config.factorization)
+    if config.optimizer == "dogleg":
+        # A trust region: the acoustic factors are strongly nonlinear where a
+        # turning point nears a node, and a full Gauss-Newton step can throw
+        # a contact out of the water column.
+        params.setOptimizationParams(gtsam.ISAM2DoglegParams())
+    if config.fixed_lag_s is not None:
+        params.findUnusedFactorSlots = True
+    return params
+
+
+WEAK_PRIOR_SIGMA = {"x": 1.0e3, "b": 1.0, "a": 1.0e2, "l": 1.0e4}
+
+
+class _NonFiniteEstimate(RuntimeError):
+    """An update that returned NaN or infinity: an ill-conditioned system GTSAM did not flag."""
+
+
+def _error_text(exc: BaseException) -> str:
+    # GTSAM's message is a paragraph with a tutorial appended: keep the diagnosis.
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text.split(" Thrown when")[0][:300]
+
+
+def _weak_priors(keys, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+    graph = gtsam.NonlinearFactorGraph()
+    for key in keys:
+        value = values.atVector(key)
+        sigma = WEAK_PRIOR_SIGMA.get(chr(gtsam.Symbol(key).chr()), 1.0e3)
+        graph.add(
+            gtsam.PriorFactorVector(key, value, gtsam.noiseModel.Isotropic.Sigma(value.size, sigma))
+        )
+    return graph
+
+
+class _RecoveringSolver:
+    """iSAM2 (or its fixed-lag form) that recovers from failed updates.
+
+    After a failed update iSAM2 keeps the bad factors and keeps failing,
+    while a fresh solver fed the same data succeeds (DESIGN.md, GTSAM facts).
+    So every accepted factor is also kept here, and a failure (a GTSAM
+    ``RuntimeError`` such as "Indeterminate linear system", or a non-finite
+    estimate) rebuilds a fresh solver from them with the next remedy that
+    works: QR factorization if it was Cholesky ("qr-rebuild"), then weak
+    priors on the failing ping's new variables ("weak-prior"), then on every
+    variable ("weak-prior-all"), and last without the ping's factors, its
+    new variables held by weak priors ("drop-ping": a measurement that makes
+    the problem unsolvable is left out). The remedy stays in force (QR, the
+    priors) for the rest of the run. Every recovery is logged and kept in
+    :attr:`recoveries`. Remedies are deterministic, so a replayed run
+    recovers the same way at the same ping.
+    """
+
+    def __init__(self, config: SmootherConfig, eof_modes=()) -> None:
+        self.config = config
+        self.eof_modes = tuple(eof_modes)
+        self.factorization = config.factorization
+        self.accepted = gtsam.NonlinearFactorGraph()
+        self.stamps: dict[int, float] = {}  # fixed-lag: last time each key was touched
+        self.recoveries: list[dict] = []
+        self._start()
+
+    def _start(self) -> None:
+        params = isam_params(
+            replace(self.config, factorization=self.factorization), self.eof_modes
+        )
+        lag = self.config.fixed_lag_s
+        if lag is None:
+            self.solver = gtsam.ISAM2(params)
+            isam = self.solver
+        else:
+            self.solver = gtsam.IncrementalFixedLagSmoother(float(lag), params)
+            isam = self.solver.getISAM2()
+        # Keep a handle on the linearization point for the solver's life: with it
+        # every Python factor callback sees the internal Values instead of a copy.
+        self.lin_point = isam.getLinearizationPoint()
+
+    def _apply(self, graph, values, stamps, check_keys) -> gtsam.Values:
+        if self.config.fixed_lag_s is None:
+            self.solver.update(graph, values)
+        else:
+            self.solver.update(graph, values, stamps)
+        estimate = self.solver.calculateEstimate()
+        for key in check_keys:
+            if estimate.exists(key) and not np.all(np.isfinite(estimate.atVector(key))):
+                raise _NonFiniteEstimate(
+                    f"non-finite estimate of {gtsam.DefaultKeyFormatter(key)} after the update"
+                )
+        return estimate
+
+    def update(self, k, graph, values, stamps, known) -> gtsam.Values:
+        """Add ping ``k``'s factors and new variables; the new estimate.
+
+        ``known()`` returns the current value of every variable already in
+        the problem (for fixed-lag, those that left the window too): the
+        initial values of a rebuild, made only if one is needed.
+        """
+        check = list(values.keys()) + list(graph.keyVector())
+        try:
+            estimate = self._apply(graph, values, stamps, check)
+        except (RuntimeError, ValueError) as exc:  # ValueError: a factor refused them
+            estimate = self._recover(k, graph, values, stamps, known, exc)
+        else:
+            self.accepted.push_back(graph)
+        self.stamps.update(stamps)
+        return estimate
+
+    def _recover(self, k, graph, values, stamps, known, first: Exception) -> gtsam.Values:
+        init = gtsam.Values(known())
+        init.insert(values)
+        remedies = []
+        if self.factorization != "QR":
+            remedies.append(("qr-rebuild", []))
+        remedies.append(("weak-prior", list(values.keys())))
+        remedies.append(("weak-prior-all", list(init.keys())))
+        # Last: the ping's measurements make the problem unsolvable (a faulty
+        # one that screening let through): leave them out, keep its variables.
+        remedies.append(("drop-ping", list(values.keys())))
+        error = _error_text(first)
+        log_.warning("ping %d: the %s update failed: %s", k, self.factorization, error)
+        all_stamps = {**self.stamps, **stamps}
+        for remedy, prior_keys in remedies:
+            self.factorization = "QR"
+            self._start()
+            priors = _weak_priors(prior_keys, init)
+            kept = gtsam.NonlinearFactorGraph() if remedy == "drop-ping" else graph
+            full = gtsam.NonlinearFactorGraph(self.accepted)
+            full.push_back(kept)
+            full.push_back(priors)
+            try:
+                estimate = self._apply(full, init, all_stamps, list(init.keys()))
+            except (RuntimeError, ValueError) as exc:
+                log_.warning("ping %d: remedy %s failed too: %s", k, remedy, _error_text(exc))
+                continue
+            self.accepted.push_back(kept)
+            self.accepted.push_back(priors)
+            self.recoveries.append(
+                {
+                    "ping": int(k),
+                    "error": error,
+                    "remedy": remedy,
+                    "factorization": self.factorization,
+                    "n_weak_priors": len(prior_keys),
+                    "dropped_factors": graph.size() - kept.size(),
+                }
+            )
+            log_.warning(
+                "ping %d: recovered by %s (fresh QR solver from %d factors, %d weak priors)",
+                k,
+                remedy,
+                full.size(),
+                len(prior_keys),
+            )
+            return estimate
+        raise RuntimeError(f"ping {k}: the online solver failed and no remedy worked: {error}")
+
+    def marginal(self, key, dim) -> np.ndarray:
+        return safe_marginal(self.solver, key, dim)
+
+
+def smooth_online(
+    log: MissionLog,
+    config: SmootherConfig | None = None,
+    *,
+    progress=None,
+    journal=None,
+    resume: bool = False,
+) -> Estimate:
+    """iSAM2 with one update per ping (or its fixed-lag form); latency per ping is measured.
+
+    Parameters
+    ----------
+    log : MissionLog
+        Its truth, if any, is dropped first.
+    config : SmootherConfig, optional
+    progress : callable, optional
+        Called with 1 after each ping (e.g. a tqdm bar's ``update``).
+    journal : path, optional
+        Directory of a write-ahead journal (:mod:`graphslam.backend.journal`):
+        each ping's measurements are appended and synced to disk before the
+        update uses them.
+    resume : bool
+        Continue the run whose journal is in ``journal``: its pings are
+        replayed into a fresh builder and solver in their order (giving the
+        very same state), then the log's remaining pings are processed; each
+        ping is applied exactly once. The journal must come from the same log
+        and configuration (``JournalError``, a ``ValueError``, otherwise).
+        With no journal there yet, the run starts from the beginning.
+
+    Returns
+    -------
+    Estimate
+        ``info["recoveries"]`` lists every solver recovery (ping, error,
+        remedy); ``info["journal"]`` the journal's path, replayed and
+        appended pings and dropped torn bytes.
+
+    Notes
+    -----
+    With ``config.fixed_lag_s`` each pose's products are those it had when
+    it left the window (its estimate and marginal covariance then). Failed
+    updates are recovered by :class:`_RecoveringSolver`.
+    """
+    config = config or SmootherConfig()
+    log = log.without_truth()
+    builder = GraphBuilder(log, config)
+    log = builder.log  # screened: faulty rows dropped (docs/faults.md)
+    lag = config.fixed_lag_s
+    method = "isam2" if lag is None else "fixed-lag"
+    if resume and journal is None:
+        raise ValueError("resume=True needs the journal directory of the run to resume")
+    writer, replay, journal_info = None, [], {}
+    if journal is not None:
+        header = header_record(log=log, config=asdict(config), method=method)
+        writer, replay, journal_info = Journal.open(journal, header=header, resume=resume)
+        if replay:
+            log_.info("%s: replaying %d journaled pings", writer.path, len(replay))
+    state = _RecoveringSolver(config, builder.eof_modes())
+    current = gtsam.Values()
+    frozen = gtsam.Values()  # fixed-lag: estimates of keys that left the window
+    frozen_cov: dict[int, np.ndarray] = {}
+    last_seen: dict[int, float] = {}
+    latency = np.full(len(log.pings), np.nan)
+    t_start = time.perf_counter()
+    times = log.pings.time_s
+    try:
+        for k in range(len(log.pings)):
+            t0 = time.perf_counter()
+            if writer is not None:
+                _journal_ping(writer, replay, builder, k)
+            graph, values = builder.ping(k, current.atVector)
+            new_stamps: dict[int, float] = {}
+            leaving = []
+            if lag is not None:
+                stamp = float(times[k])
+                new_stamps = {int(key): stamp for key in values.keys()}
+                new_stamps.update(
+                    {int(key): stamp for key in graph.keyVector() if not frozen.exists(key)}
+                )
+                if builder.model_of(builder.epoch_of(k)).n_coefficients:
+                    # The current SSP epoch stays, measured at this ping or not.
+                    new_stamps[int(A(builder.epoch_of(k)))] = stamp
+                last_seen.update(new_stamps)
+                # Variables older than the lag leave at this update: keep their products.
+                for key, seen in list(last_seen.items()):
+                    if seen < stamp - lag:
+                        frozen.insert(key, current.atVector(key))
+                        if config.marginals:
+                            frozen_cov[key] = state.marginal(key, current.atVector(key).size)
+                        del last_seen[key]
+                        leaving.append(key)
+
+            def known(current=current):  # only a recovery needs it (a whole copy)
+                return current if lag is None else _merged(frozen, current)
+
+            current = state.update(k, graph, values, new_stamps, known)
+            builder.retire(leaving)
+            latency[k] = time.perf_counter() - t0
+            if progress is not None:
+                progress(1)
+    finally:
+        if writer is not None:
+            writer.close()
+    run_time = time.perf_counter() - t_start
+    if lag is not None:
+        current = _merged(frozen, current)
+    marginal = state.marginal if config.marginals else None
+    if lag is not None and marginal is not None:
+        live = marginal
+
+        def marginal(key, dim):
+            return frozen_cov[key] if key in frozen_cov else live(key, dim)
+
+    est = estimate_products(builder, current, marginal, method, latency, run_time)
+    est.info["recoveries"] = list(state.recoveries)
+    est.info["factorization"] = state.factorization
+    if writer is not None:
+        est.info["journal"] = journal_info | {"appended_pings": len(log.pings) - len(replay)}
+    return est
+
+
+def _merged(frozen: gtsam.Values, live: gtsam.Values) -> gtsam.Values:
+    merged = gtsam.Values(frozen)
+    for key in live.keys():
+        if not merged.exists(key):
+            merged.insert(key, live.atVector(key))
+    return merged
+
+
+def _journal_ping(writer: Journal, replay: list[dict], builder: GraphBuilder, k: int) -> None:
+    """Journal ping k before it is used, or check it against its journaled record."""
+    record = builder.stream[k].to_record(builder.log)
+    if k >= len(replay):
+        writer.append(record)
+    elif encode_record(record) != encode_record(replay[k]):
+        raise JournalError(
+            f"{writer.path}: ping {k}: the log's measurements differ from the journaled ones; "
+            "cannot resume"
+        )
