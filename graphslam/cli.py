@@ -381,7 +381,14 @@ def _estimate_and_report(log, args) -> int:
     from graphslam.studies.run import run_methods, summary
 
     methods = [m.strip() for m in args.method.split(",") if m.strip()]
-    result = run_methods(log, methods, args.out, progress_factory=_progress)
+    result = run_methods(
+        log,
+        methods,
+        args.out,
+        progress_factory=_progress,
+        chart_crs=args.chart_crs,
+        export=args.export,
+    )
     print(summary(result))
     return 0
 
@@ -426,7 +433,13 @@ def _smooth_online(log, args) -> int:
         )
 
     result = run_methods(
-        log, ["isam2"], args.out, progress_factory=_progress, runners={"isam2": online}
+        log,
+        ["isam2"],
+        args.out,
+        progress_factory=_progress,
+        runners={"isam2": online},
+        chart_crs=args.chart_crs,
+        export=args.export,
     )
     info = result.estimates["isam2"].info
     if "journal" in info:
@@ -440,6 +453,44 @@ def _smooth_online(log, args) -> int:
         print(f"solver recovery at ping {rec['ping']}: {rec['remedy']} ({rec['error']})")
     print(summary(result))
     return 0
+
+
+# -- export ------------------------------------------------------------------------
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from graphslam.backend.export import export_chart
+
+    wanted = {
+        "bag": args.bag,
+        "geotiff": args.geotiff,
+        "soundings": args.soundings,
+        "contacts": args.contacts,
+    }
+    if not any(wanted.values()):
+        raise ValueError(
+            f"{args.chart}: nothing to write: give at least one of --bag, --geotiff, "
+            f"--soundings, --contacts"
+        )
+    for label, path in export_chart(args.chart, **wanted).items():
+        print(f"wrote {label}: {path}")
+    return 0
+
+
+def _add_chart_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--export",
+        action="store_true",
+        help="also write each chart as BAG, Cloud-Optimized GeoTIFF, soundings CSV and "
+        "contacts GeoJSON (docs/chart.md)",
+    )
+    parser.add_argument(
+        "--chart-crs",
+        default="utm",
+        metavar="CRS",
+        help="projected CRS of the charts: 'utm' (the zone of the log's origin, default) "
+        "or e.g. EPSG:32618",
+    )
 
 
 # -- study -------------------------------------------------------------------------
@@ -585,6 +636,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--method", default="dead-reckoning,isam2,batch", help=methods_help)
     run.add_argument("--seed", type=int, default=None, metavar="N")
     run.add_argument("--out", required=True, metavar="DIR")
+    _add_chart_options(run)
     run.set_defaults(func=_cmd_run)
 
     smooth = sub.add_parser(
@@ -612,7 +664,23 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --journal: replay DIR's journal (after a crash or kill) and carry on",
     )
+    _add_chart_options(smooth)
     smooth.set_defaults(func=_cmd_smooth)
+
+    exp = sub.add_parser(
+        "export",
+        parents=[verbose],
+        help="write a chart (<method>_chart.nc) as BAG, GeoTIFF, soundings CSV, GeoJSON",
+        description="Write the deliverables of a georeferenced chart written by 'run' or "
+        "'smooth': a BAG (elevation and uncertainty), a Cloud-Optimized GeoTIFF, the "
+        "soundings as CSV and the contacts as GeoJSON (docs/chart.md).",
+    )
+    exp.add_argument("chart", metavar="CHART", help="chart NetCDF (<method>_chart.nc)")
+    exp.add_argument("--bag", default=None, metavar="OUT.bag", help="BAG file to write")
+    exp.add_argument("--geotiff", default=None, metavar="OUT.tif", help="COG file to write")
+    exp.add_argument("--soundings", default=None, metavar="OUT.csv", help="soundings CSV")
+    exp.add_argument("--contacts", default=None, metavar="OUT.geojson", help="contacts GeoJSON")
+    exp.set_defaults(func=_cmd_export)
 
     study = sub.add_parser(
         "study",

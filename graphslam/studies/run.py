@@ -19,8 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from graphslam.backend.chart import grid_chart, soundings, write_chart
+from graphslam.backend.chart import (
+    ContactPoints,
+    chart_error_summary,
+    grid_chart,
+    soundings,
+    write_chart,
+)
 from graphslam.backend.estimate import Estimate
+from graphslam.backend.export import export_chart
+from graphslam.backend.georef import LocalFrame
 from graphslam.backend.graph import SmootherConfig
 from graphslam.backend.metrics import metrics, metrics_table
 from graphslam.backend.screening import screen
@@ -69,6 +77,8 @@ def run_methods(
     *,
     config: SmootherConfig | None = None,
     chart_cell_m: float = 25.0,
+    chart_crs="utm",
+    export: bool = False,
     figures: bool = True,
     progress_factory=None,
     runners: dict[str, Callable] | None = None,
@@ -85,10 +95,19 @@ def run_methods(
         Created if needed: ``<method>_estimate.npz``, ``<method>_chart.nc``,
         with truth ``metrics.json`` and, with ``figures``, ``track.png``,
         ``errors.png``, ``ssp.png``, ``eigenrays.png`` and (when a chart
-        was made) ``chart.png`` (:mod:`graphslam.plots.products`).
+        was made) ``chart.png`` (:mod:`graphslam.plots.products`). With
+        truth, ``metrics.json`` also holds each chart's errors and
+        calibration (:func:`graphslam.backend.chart.chart_error_summary`).
     config : SmootherConfig, optional
     chart_cell_m : float, default 25
         Chart cell size (m).
+    chart_crs : "utm" or CRS spec, default "utm"
+        Projected CRS of the chart (:func:`graphslam.backend.georef.resolve_crs`).
+    export : bool, default False
+        Also write each chart's deliverables (:mod:`graphslam.backend.export`):
+        ``<method>_chart.bag``, ``<method>_chart.tif`` (COG),
+        ``<method>_soundings.csv``, ``<method>_contacts.geojson``. Needs the
+        log's origin: checked before any method runs.
     figures : bool, default True
         Draw and write the PNG figures (matplotlib, Agg backend).
     progress_factory : callable, optional
@@ -102,6 +121,8 @@ def run_methods(
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown method '{unknown[0]}' (methods: {', '.join(METHODS)})")
+    if export:
+        LocalFrame.from_meta(log.meta, source="mission log (--export)")
     config = config or SmootherConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -120,13 +141,33 @@ def run_methods(
         # Estimators drop faulty pings (graphslam.backend.screening): score them on the
         # same screened log, whose truth is realigned row for row.
         ref = log if est.time_s.size == len(log.pings) else screen(log)[0]
+        sounded = None
         if len(ref.fan) and np.isfinite(est.ssp_speed_mps).all():
-            chart = grid_chart(soundings(ref.without_truth(), est), cell_m=chart_cell_m)
+            sounded = soundings(ref.without_truth(), est)
+            chart = grid_chart(
+                sounded,
+                cell_m=chart_cell_m,
+                crs=chart_crs,
+                contacts=ContactPoints.from_estimate(est),
+            )
             charts[name] = chart
             path = write_chart(chart, out / f"{name}_chart.nc")
             result.files[f"{name}_chart"] = str(path)
+            if export:
+                written = export_chart(
+                    chart,
+                    bag=out / f"{name}_chart.bag",
+                    geotiff=out / f"{name}_chart.tif",
+                    soundings=out / f"{name}_soundings.csv",
+                    contacts=out / f"{name}_contacts.geojson",
+                )
+                result.files.update({f"{name}_{k}": str(v) for k, v in written.items()})
         if log.truth is not None:
             result.metrics[name] = metrics(ref, est)
+            if sounded is not None:
+                result.metrics[name].update(
+                    chart_error_summary(ref, sounded, cell_m=chart_cell_m, crs=chart_crs)
+                )
     if log.truth is not None:
         path = out / "metrics.json"
         doc = {

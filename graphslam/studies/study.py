@@ -824,6 +824,12 @@ SUMMARY_COLUMNS = (
     ("SSP RMS m/s", "ssp_rms_mps", "{:.2f}", 1.0),
     ("pos ANEES", "position_anees", "{:.3g}", 1.0),
     ("ms/ping", "run_time_per_ping_s", "{:.1f}", 1e3),
+    # Calibration of the chart (graphslam.backend.chart.chart_calibration): % of soundings
+    # and of cells whose error against truth lies within their claimed 95 % TVU / THU.
+    ("sndg TVU %", "chart_sounding_tvu_coverage", "{:.1f}", 100.0),
+    ("sndg THU %", "chart_sounding_thu_coverage", "{:.1f}", 100.0),
+    ("cell TVU %", "chart_cell_tvu_coverage", "{:.1f}", 100.0),
+    ("cell THU %", "chart_cell_thu_coverage", "{:.1f}", 100.0),
 )
 
 
@@ -893,8 +899,9 @@ def summary_markdown(rows: list[dict], ds: xr.Dataset | None = None) -> str:
         lines.append(
             f"Study `{ds.attrs.get('study', '')}`: {ds.attrs.get('n_seeds', '?')} Monte-Carlo "
             f"runs per scenario and method (root seed {ds.attrs.get('root_seed', '?')}); "
-            "mean ± sample std over the runs; S-44: runs whose soundings meet the order "
-            "(≥ 95 % within TVU and THU)."
+            "mean ± sample std over the runs; sndg / cell TVU, THU %: soundings / cells "
+            "whose error lies within their own claimed 95 % uncertainty (calibrated: 95); "
+            "S-44: runs whose soundings meet the order (≥ 95 % within TVU and THU)."
         )
         lines.append("")
     lines.append("| " + " | ".join(heads) + " |")
