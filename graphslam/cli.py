@@ -493,6 +493,38 @@ def _add_chart_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# -- import ------------------------------------------------------------------------
+
+
+def _cmd_import_csv(args: argparse.Namespace) -> int:
+    from graphslam.missionlog.bundle import import_bundle, write_template
+
+    if args.template is not None:
+        if args.bundle is not None or args.out is not None:
+            raise ValueError("import csv --template DIR writes a template: give no bundle or --out")
+        print(f"wrote an empty CSV bundle: {write_template(args.template)}")
+        return 0
+    if args.bundle is None or args.out is None:
+        raise ValueError("import csv: give the bundle folder DIR, or --template DIR, and --out LOG")
+    _report_import(import_bundle(args.bundle, args.out))
+    return 0
+
+
+def _cmd_import_rosbag(args: argparse.Namespace) -> int:
+    from graphslam.missionlog.rosbag import import_rosbag
+
+    _report_import(import_rosbag(args.bag, args.map, args.out))
+    return 0
+
+
+def _report_import(path: Path) -> None:
+    from graphslam.missionlog import read_log
+
+    log_ = read_log(path)
+    sizes = ", ".join(f"{len(table)} {name}" for name, table in log_.tables().items())
+    print(f"wrote mission log: {path} ({sizes})")
+
+
 # -- study -------------------------------------------------------------------------
 
 
@@ -681,6 +713,40 @@ def _parser() -> argparse.ArgumentParser:
     exp.add_argument("--soundings", default=None, metavar="OUT.csv", help="soundings CSV")
     exp.add_argument("--contacts", default=None, metavar="OUT.geojson", help="contacts GeoJSON")
     exp.set_defaults(func=_cmd_export)
+
+    imp = sub.add_parser(
+        "import",
+        parents=[verbose],
+        help="convert recorded data (CSV bundle, ROS bag) into a mission log",
+        description="Convert a recorded mission into a mission log (docs/import.md).",
+    )
+    imp_sub = imp.add_subparsers(dest="source", metavar="SOURCE", required=True)
+    imp_csv = imp_sub.add_parser(
+        "csv",
+        parents=[verbose],
+        help="a folder of CSV tables plus mission.toml",
+        description="Read a CSV bundle (one CSV per table, mission.toml of metadata; "
+        "docs/import.md) and write it as a mission log, or write an empty template.",
+    )
+    imp_csv.add_argument("bundle", nargs="?", default=None, metavar="DIR", help="bundle folder")
+    imp_csv.add_argument("--out", default=None, metavar="LOG", help="mission log file to write")
+    imp_csv.add_argument(
+        "--template", default=None, metavar="DIR", help="write an empty, commented bundle here"
+    )
+    imp_csv.set_defaults(func=_cmd_import_csv)
+    imp_bag = imp_sub.add_parser(
+        "rosbag",
+        parents=[verbose],
+        help="a ROS 1 .bag or ROS 2 bag folder, with a map of its topics (no ROS needed)",
+        description="Read a ROS 1 or ROS 2 bag with the topics named in a map file "
+        "(TOML; docs/import.md) and write the mission log.",
+    )
+    imp_bag.add_argument("bag", metavar="BAG", help="ROS 1 .bag file or ROS 2 bag folder")
+    imp_bag.add_argument(
+        "--map", required=True, metavar="MAP.toml", help="which topic feeds which table"
+    )
+    imp_bag.add_argument("--out", required=True, metavar="LOG", help="mission log file to write")
+    imp_bag.set_defaults(func=_cmd_import_rosbag)
 
     study = sub.add_parser(
         "study",
