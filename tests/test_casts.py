@@ -35,7 +35,7 @@ DATA = Path(__file__).parent / "data" / "casts"
 
 XCTD = "C3_00011.EDF"
 XBT = "T5_00004.EDF"
-XSV = "S2_synthetic.EDF"  # made by tests/data/casts/make_xsv_edf.py, not a recording
+XSV = "S2_synthetic.EDF"  # made by tests/data/make_xsv_edf.py, not a recording
 ASVP = "20120321_224205.asvp"
 CARIS = "caris_test.svp"
 CNV = "SBE19Plus_CTP_2013_066_200153.cnv"

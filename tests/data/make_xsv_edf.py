@@ -1,4 +1,4 @@
-"""Write ``S2_synthetic.EDF``: a Sippican XSV-02 export made for the tests, not a recording.
+"""Write ``casts/S2_synthetic.EDF``: a Sippican XSV-02 export made for the tests, not a recording.
 
 The header copies the layout of the real ``T5_00004.EDF`` (newer MK21
 exports: ``FieldN`` lines ended by ``// Data``) with an XSV-02's probe type
@@ -8,7 +8,7 @@ column interpolated at the XSV's depths, plus seeded N(0, 0.05 m/s) noise,
 rounded to 0.01 m/s as the MK21 writes it. Like a real XSV it writes 0.00
 where the signal drops: one sample at t = 45.3 s, and every sample after
 the wire breaks at t = 120.0 s. Run from this folder:
-``../../../.venv/bin/python make_xsv_edf.py``.
+``../../.venv/bin/python make_xsv_edf.py``.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).parent
+HERE = Path(__file__).parent / "casts"
 HEADER = """\
 // MK21 EXPORT DATA FILE  (EDF)
 // File Information
