@@ -13,7 +13,9 @@ origin's parallel and meridian,
 
 the PROJ ``+proj=eqc +lat_ts=φ0 +lat_0=φ0 +lon_0=λ0 +R=R`` with its
 latitudes and longitudes read as WGS 84 ones (:attr:`LocalFrame.proj_string`).
-This module holds that mapping (:class:`LocalFrame`), picks and checks the
+The mapping itself is :mod:`graphslam.missionlog.geodesy`'s, the one copy
+the log converters use too. This module ties it to a log's origin
+(:class:`LocalFrame`), picks and checks the
 projected CRS a chart is delivered in (:func:`utm_crs`, :func:`resolve_crs`;
 the UTM zone of the origin by default), its vertical reference
 (:func:`vertical_crs`; the instantaneous sea surface, EPSG:5831, unless the
@@ -42,11 +44,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyproj
 
+from graphslam.missionlog import geodesy
+from graphslam.missionlog.geodesy import EARTH_RADIUS_M
+
 logger = logging.getLogger(__name__)
 
-#: Sphere radius (m) of the local frame's equirectangular mapping: the IUGG
-#: mean Earth radius, the same number the simulated worlds use.
-EARTH_RADIUS_M = 6_371_008.8
 
 #: The geographic CRS of the log's origin and of every latitude/longitude written.
 WGS84 = pyproj.CRS.from_epsg(4326)
@@ -75,15 +77,12 @@ class LocalFrame:
     origin_latitude_deg, origin_longitude_deg : float
         Origin (degrees north, east; WGS 84). Latitude in (-90, 90),
         longitude in [-180, 180].
-    radius_m : float, default :data:`EARTH_RADIUS_M`
-        Sphere radius of the mapping (m).
     source : str
         Where the origin came from, for error messages.
     """
 
     origin_latitude_deg: float
     origin_longitude_deg: float
-    radius_m: float = EARTH_RADIUS_M
     source: str = "local frame"
 
     def __post_init__(self) -> None:
@@ -98,8 +97,6 @@ class LocalFrame:
                 f"{self.source}: origin_longitude_deg = {self.origin_longitude_deg!r} must be a "
                 f"finite longitude in [-180, 180] degrees"
             )
-        if not (math.isfinite(self.radius_m) and self.radius_m > 0.0):
-            raise ValueError(f"{self.source}: radius_m = {self.radius_m!r} must be positive")
         object.__setattr__(self, "origin_latitude_deg", lat)
         object.__setattr__(self, "origin_longitude_deg", lon)
 
@@ -129,7 +126,7 @@ class LocalFrame:
     @property
     def metres_per_degree_latitude(self) -> float:
         """Length of 1° along a meridian in the mapping (m)."""
-        return self.radius_m * math.pi / 180.0
+        return EARTH_RADIUS_M * math.pi / 180.0
 
     @property
     def metres_per_degree_longitude(self) -> float:
@@ -139,31 +136,22 @@ class LocalFrame:
     @property
     def proj_string(self) -> str:
         """The mapping as a PROJ string (its lat/lon taken as WGS 84's)."""
-        return (
-            f"+proj=eqc +lat_ts={self.origin_latitude_deg!r} +lat_0={self.origin_latitude_deg!r} "
-            f"+lon_0={self.origin_longitude_deg!r} +x_0=0 +y_0=0 +R={self.radius_m!r} "
-            f"+units=m +no_defs +type=crs"
-        )
+        return geodesy.proj_string(**self._origin)
+
+    @property
+    def _origin(self) -> dict:
+        return {
+            "origin_latitude_deg": self.origin_latitude_deg,
+            "origin_longitude_deg": self.origin_longitude_deg,
+        }
 
     def geographic(self, east_m, north_m) -> tuple[np.ndarray, np.ndarray]:
         """(latitude, longitude) in degrees (WGS 84) of local positions (m)."""
-        lat = self.origin_latitude_deg + np.asarray(north_m, dtype=float) / (
-            self.metres_per_degree_latitude
-        )
-        lon = self.origin_longitude_deg + np.asarray(east_m, dtype=float) / (
-            self.metres_per_degree_longitude
-        )
-        return lat, lon
+        return geodesy.geodetic_from_local(east_m, north_m, **self._origin)
 
     def local(self, latitude_deg, longitude_deg) -> tuple[np.ndarray, np.ndarray]:
         """(east, north) in m of geographic positions (degrees, WGS 84)."""
-        east = (np.asarray(longitude_deg, dtype=float) - self.origin_longitude_deg) * (
-            self.metres_per_degree_longitude
-        )
-        north = (np.asarray(latitude_deg, dtype=float) - self.origin_latitude_deg) * (
-            self.metres_per_degree_latitude
-        )
-        return east, north
+        return geodesy.local_from_geodetic(latitude_deg, longitude_deg, **self._origin)
 
 
 def utm_crs(latitude_deg: float, longitude_deg: float) -> pyproj.CRS:
