@@ -30,8 +30,8 @@ import time
 
 import numpy as np
 
-from graphslam.backend.graph import SmootherConfig, smooth_online
 from graphslam.backend.dead_reckoning import dead_reckoning_estimate
+from graphslam.backend.graph import SmootherConfig, smooth_online
 from graphslam.backend.s44 import tvu_m
 from graphslam.baselines.ekf import AbeEkf
 from graphslam.baselines.fastslam import FastSlam, FastSlamConfig

@@ -257,7 +257,7 @@ def main(argv=None) -> int:
     skip = set(filter(None, args.skip.split(",")))
 
     print(f"numba kernels ready in {warm_up():.1f} s (compiled or loaded from cache)")
-    config = SmootherConfig(fixed_profile=True, marginals=False)
+    config = SmootherConfig().with_options(fixed_profile=True, marginals=False)
     if not {"factor", "online"} <= skip:
         log = mission(args.pings)
         per_ping = len(log.detections) / len(log.pings)

@@ -35,7 +35,7 @@ from graphslam.scenarios.config import load_scenario
 def one_run(scenario: str, seed: int, options: dict) -> dict:
     log = load_scenario(scenario).simulate(seed=seed)
     t0 = time.perf_counter()
-    est = smooth_online(log, SmootherConfig(**options))
+    est = smooth_online(log, SmootherConfig().with_options(**options))
     run_s = time.perf_counter() - t0
     tr = log.truth.track
     cols = ("east_m", "north_m", "depth_m")

@@ -42,3 +42,19 @@ def check_config(config, *, positive=(), non_negative=(), probability=(), intege
             continue
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ValueError(f"{name}.{f} = {v!r} must be an integer >= {lo}")
+
+
+def check_flags(config, *names) -> None:
+    """Raise ``ValueError`` naming the field for a flag that is not a bool."""
+    for f in names:
+        v = getattr(config, f)
+        if not isinstance(v, bool):
+            raise ValueError(f"{type(config).__name__}.{f} = {v!r} must be true or false")
+
+
+def check_choice(config, name: str, choices) -> None:
+    """Raise ``ValueError`` naming the field for a value outside ``choices``."""
+    v = getattr(config, name)
+    if v not in choices:
+        options = ", ".join(repr(c) for c in choices)
+        raise ValueError(f"{type(config).__name__}.{name} = {v!r}: one of {options}")

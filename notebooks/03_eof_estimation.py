@@ -44,7 +44,7 @@ overrides = {"trajectory": {"duration_s": 600.0 if FULL else 6.0}}
 if not FULL:
     overrides["world"] = {"n_contacts": 3}
 log = scenario_with_overrides("seed-4.2-eof", overrides).simulate(seed=SEED)
-config = SmootherConfig(eof_epoch_pings=None if not FULL else 100)
+config = SmootherConfig().with_options(eof_epoch_pings=None if not FULL else 100)
 start = log.navfix.east_m[0], log.navfix.north_m[0]
 model, group = build_ssp_model(log, config, *start)
 basis = model.basis

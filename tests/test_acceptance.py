@@ -93,7 +93,7 @@ def seed42():
     from graphslam.backend.graph import GraphBuilder, SmootherConfig, smooth_batch
 
     log = load_scenario("seed-4.2-eof").simulate()
-    config = SmootherConfig(**SEED42_CONFIG)
+    config = SmootherConfig().with_options(**SEED42_CONFIG)
     basis = GraphBuilder(log.without_truth(), config).model.basis
     return log, smooth_batch(log, config), basis
 

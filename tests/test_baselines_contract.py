@@ -12,12 +12,11 @@ without the fan cells the estimators do not read.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
+from graphslam.backend.config import BatchConfig, SspModelConfig
 from graphslam.backend.graph import SmootherConfig
 from graphslam.baselines.contract import (
     METHODS,
@@ -48,9 +47,9 @@ CASES = {
 # One bad value per estimator: (config class, field, value).
 BAD = {
     "dead-reckoning": (DeadReckoningConfig, "cast_index", 1.5),
-    "isam2": (SmootherConfig, "n_eof_modes", 0),
+    "isam2": (SspModelConfig, "n_eof_modes", 0),
     "fixed-lag": (SmootherConfig, "fixed_lag_s", -1.0),
-    "batch": (SmootherConfig, "batch_iterations", 0),
+    "batch": (BatchConfig, "iterations", 0),
     "abe-ekf": (EkfConfig, "accel_noise_mps2", -1.0),
     "imm": (ImmConfig, "stay_probability", 1.5),
     "fastslam": (FastSlamConfig, "n_particles", 0),
@@ -207,11 +206,17 @@ def test_make_estimator_and_shared_config():
         make_estimator("fastslam", particles=3)
     with pytest.raises(ValueError, match="unknown estimator"):
         make_estimator("kalman")
-    smoother = dataclasses.replace(SmootherConfig(), n_eof_modes=2, fix_resets_bias=False)
-    assert baseline_config("fastslam", smoother).n_eof_modes == 2
+    smoother = SmootherConfig().with_options(n_eof_modes=2, fix_resets_bias=False)
+    fastslam = baseline_config("fastslam", smoother)
+    assert fastslam.ssp is smoother.ssp
+    assert fastslam.ssp.n_eof_modes == 2
     imm = baseline_config("imm", smoother)
-    assert imm.ekf.n_eof_modes == 2
-    assert imm.ekf.fix_resets_bias is False
+    assert imm.ekf.ssp.n_eof_modes == 2
+    assert imm.ekf.fixes.resets_bias is False
+    # one confirmation rule for every method
+    for name in ("abe-ekf", "fastslam"):
+        assert baseline_config(name).association == SmootherConfig().association
+    assert imm.ekf.association.hits == smoother.association.hits == 3
 
 
 def test_a_fix_between_two_pings_is_applied_once_by_every_method(log):
@@ -225,7 +230,7 @@ def test_a_fix_between_two_pings_is_applied_once_by_every_method(log):
     two = parse_scenario(text, source="seed-4.1-two-fixes.toml").simulate()
     assert_allclose(two.pings.time_s[5:7], [7.5, 9.0])
     assert_allclose(two.navfix.time_s, [0.0, 8.4])
-    stream = ping_stream(two, fix_window_s=SmootherConfig().fix_window_s)
+    stream = ping_stream(two, fix_window_s=SmootherConfig().fixes.window_s)
     owners = [(p.index, f.row) for p in stream for f in p.fixes]
     assert owners == [(0, 0), (6, 1)]
     fix = stream[6].fixes[0]

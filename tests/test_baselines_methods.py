@@ -12,6 +12,7 @@ import pytest
 from numpy.testing import assert_allclose
 from test_graph import TOML as GRAPH_TOML
 
+from graphslam.backend.config import with_options
 from graphslam.backend.dead_reckoning import dead_reckoning_estimate
 from graphslam.baselines.common import joseph_update
 from graphslam.baselines.ekf import (
@@ -439,13 +440,19 @@ UNLABELLED = GRAPH_TOML.replace(
     [
         pytest.param(
             lambda: AbeEkf(
-                EkfConfig(fixed_profile=True, fix_resets_bias=False, initial_bias_sigma_mps=0.2)
+                with_options(
+                    EkfConfig(),
+                    fixed_profile=True,
+                    fix_resets_bias=False,
+                    initial_bias_sigma_mps=0.2,
+                )
             ),
             id="abe-ekf",
         ),
         pytest.param(
             lambda: FastSlam(
-                FastSlamConfig(
+                with_options(
+                    FastSlamConfig(),
                     n_particles=50,
                     fixed_profile=True,
                     fix_resets_bias=False,
@@ -474,9 +481,9 @@ def test_association_without_track_ids_starts_exactly_the_real_contacts(estimato
 
 
 def test_tentative_contacts_confirm_on_the_second_hit_and_forget_stale_ones():
-    from graphslam.backend.association import ConfirmationRule, TentativeContacts
+    from graphslam.backend.association import AssociationConfig, TentativeContacts
 
-    t = TentativeContacts(ConfirmationRule(radius_m=40.0, hits=2, window_pings=3))
+    t = TentativeContacts(AssociationConfig(radius_m=40.0, hits=2, window_pings=3))
     assert t.hit(0, np.array([500.0, 0.0, 100.0])) is None
     assert t.hit(0, np.array([0.0, 0.0, 100.0])) is None  # another place
     confirmed = t.hit(1, np.array([10.0, 5.0, 101.0]))  # confirms the second one

@@ -29,7 +29,9 @@ def log():
 
 def _run(log, method, out):
     # Fewer batch passes than the default: determinism does not need convergence.
-    return run_methods(log, [method], out, config=SmootherConfig(batch_iterations=3), figures=False)
+    return run_methods(
+        log, [method], out, config=SmootherConfig().with_options(batch_iterations=3), figures=False
+    )
 
 
 @pytest.mark.parametrize("method", sorted(METHODS))

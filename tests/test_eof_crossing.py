@@ -58,12 +58,17 @@ def test_epochs_follow_the_groups_along_the_track(crossing_log):
     assert_allclose(epochs, (east < BOUNDARY_EAST_M).astype(int))
     assert builder.model_of(1).basis.group == "R4-mid-shelf"
     # Switched off, or with a group named: one basis for the whole log.
-    for cfg in (SmootherConfig(eof_crossing=False), SmootherConfig(eof_group="R3-shelf-break")):
+    for cfg in (
+        SmootherConfig().with_options(eof_crossing=False),
+        SmootherConfig().with_options(eof_group="R3-shelf-break"),
+    ):
         assert GraphBuilder(crossing_log.without_truth(), cfg).epoch_group == ["R3-shelf-break"]
 
 
 def test_a_crossing_factor_ties_the_two_epochs(crossing_log):
-    builder = GraphBuilder(crossing_log.without_truth(), SmootherConfig(seabed=False))
+    builder = GraphBuilder(
+        crossing_log.without_truth(), SmootherConfig().with_options(seabed=False)
+    )
     values = gtsam.Values()
     crossing = None
     for k in range(len(crossing_log.pings)):
@@ -81,7 +86,7 @@ def test_a_crossing_factor_ties_the_two_epochs(crossing_log):
 
 
 def test_smoothing_across_the_crossing(crossing_log):
-    est = smooth_online(crossing_log, SmootherConfig(seabed=False))
+    est = smooth_online(crossing_log, SmootherConfig().with_options(seabed=False))
     k1 = GraphBuilder(crossing_log.without_truth(), SmootherConfig()).model_of(1).n_coefficients
     assert est.eof_coefficients.shape[0] == 2
     assert np.all(np.isfinite(est.eof_coefficients[1, :k1]))

@@ -298,7 +298,7 @@ def test_odometry_noise_grows_over_an_ins_gap():
     log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
     t = log.ins.time_s
     gapped = replace(log, ins=log.ins.select(~((t > 8.5) & (t < 16.5))))
-    cfg = SmootherConfig(seabed=False, associate=False)
+    cfg = SmootherConfig().with_options(seabed=False, associate=False)
 
     def odometry_sigma(lg, k):
         b = GraphBuilder(lg, cfg)

@@ -25,7 +25,7 @@ from graphslam.scenarios.config import load_scenario
 N_PINGS = 20
 # The seabed factors (factors/seabed.py: several ray inversions per fan cell)
 # cost most of a run and none of these faults is about them.
-CONFIG = SmootherConfig(seabed=False)
+CONFIG = SmootherConfig().with_options(seabed=False)
 TOLERANCE = 1.5  # estimate error at most this times the clean run's
 
 

@@ -32,7 +32,9 @@ initial_bias_east_mps = 0.05
 initial_bias_north_mps = -0.05
 """
 # The casts of a uniform world are its true profile: a fixed profile is exact here.
-CONFIG = SmootherConfig(fixed_profile=True, fix_resets_bias=False, initial_bias_sigma_mps=0.2)
+CONFIG = SmootherConfig().with_options(
+    fixed_profile=True, fix_resets_bias=False, initial_bias_sigma_mps=0.2
+)
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +216,9 @@ def test_confirming_a_tentative_contact_among_others():
     from graphslam.scenarios.config import load_scenario
 
     log = load_scenario("seed-4.1-nav-correction").simulate(seed=41).without_truth()
-    b = GraphBuilder(log, SmootherConfig(seabed=False, contact_init_delay_pings=0, confirm_hits=2))
+    b = GraphBuilder(
+        log, SmootherConfig().with_options(seabed=False, contact_init_delay_pings=0, confirm_hits=2)
+    )
     values = gtsam.Values()
     for k in range(2):
         graph, new = b.ping(k, values.atVector)

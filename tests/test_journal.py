@@ -51,7 +51,7 @@ WINTER = SUMMER.replace_speeds(np.linspace(1500.0, 1495.0, SUMMER.n_nodes))
 
 def _record(log, k):
     """Ping k's journal record, as the online smoother writes it."""
-    return ping_stream(log, fix_window_s=SmootherConfig().fix_window_s)[k].to_record(log)
+    return ping_stream(log, fix_window_s=SmootherConfig().fixes.window_s)[k].to_record(log)
 
 
 def mission(duration_s: float, *, contacts=(), seed: int = 3, casts=None, fan: bool = False):
@@ -266,8 +266,9 @@ def test_a_journaled_ping_not_yet_applied_is_applied_once(tmp_path, small_log, u
 def test_resume_refuses_another_log_or_configuration(tmp_path, small_log):
     with pytest.raises(_Stop):
         smooth_online(small_log, SmootherConfig(), journal=tmp_path, progress=_stop_after(2))
+    config = SmootherConfig().with_options(huber_k=2.0)
     with pytest.raises(JournalError, match="huber_k was 3.0 in the journal, 2.0 now"):
-        smooth_online(small_log, SmootherConfig(huber_k=2.0), journal=tmp_path, resume=True)
+        smooth_online(small_log, config, journal=tmp_path, resume=True)
     other = mission(12.0, contacts=[(0.0, 400.0)], seed=4)
     with pytest.raises(JournalError, match="another mission log"):
         smooth_online(other, SmootherConfig(), journal=tmp_path, resume=True)

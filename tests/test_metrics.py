@@ -8,10 +8,11 @@ from numpy.testing import assert_allclose
 from scipy.stats import chi2
 
 from graphslam.acoustics import SoundSpeedProfile
-from graphslam.backend.dead_reckoning import dead_reckoning
+from graphslam.backend.dead_reckoning import dead_reckoning, dead_reckoning_estimate
 from graphslam.backend.metrics import (
+    ANEES_LEGEND,
     anees_bounds,
-    dead_reckoning_estimate,
+    anees_outside,
     metrics,
     metrics_table,
     nees,
@@ -246,9 +247,15 @@ def test_metrics_table_is_fixed_width(log):
         ),
     }
     table = metrics_table(rows)
-    lines = table.splitlines()
+    *lines, legend = table.splitlines()
     assert len(lines) == 4
     assert len({len(line) for line in lines}) == 1
+    # 5 m off with the truth's covariance: far above its interval, marked, with the legend.
+    assert legend == ANEES_LEGEND
+    anees = rows["offset"]["position_anees"]
+    assert anees > rows["offset"]["position_anees_upper"]
+    assert f"{anees:.3g}* [" in lines[3]
+    assert lines[1].count("*") == int(anees_outside(rows["truth"]))
     assert lines[0].split()[:3] == ["method", "pos", "RMSE"]
     offset = lines[3].split()
     assert offset[0] == "offset"

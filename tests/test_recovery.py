@@ -35,8 +35,8 @@ def _plain_isam2(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2:
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(relinearization_thresholds(config, eof_modes))
     params.relinearizeSkip = 1
-    params.setFactorization(config.factorization)
-    if config.optimizer == "dogleg":
+    params.setFactorization(config.isam2.factorization)
+    if config.isam2.optimizer == "dogleg":
         params.setOptimizationParams(gtsam.ISAM2DoglegParams())
     return gtsam.ISAM2(params)
 
@@ -69,7 +69,9 @@ def long_stretch():
 
 
 def test_long_contact_free_stretch_fails_with_cholesky_and_recovers(long_stretch, caplog):
-    config = SmootherConfig(factorization="CHOLESKY", fixed_profile=True, marginals=False)
+    config = SmootherConfig().with_options(
+        factorization="CHOLESKY", fixed_profile=True, marginals=False
+    )
     k_fail, error = _first_failure(long_stretch, config)
     assert 0 < k_fail < len(long_stretch.pings) - 1
     assert "Indeterminate linear system" in error
@@ -101,7 +103,7 @@ def test_an_unobservable_depth_gets_a_weak_prior(long_stretch):
     # No depth sensor and a known profile: nothing constrains the depth of X(0).
     log = dataclasses.replace(long_stretch, depth=DepthTable.empty())
     log = dataclasses.replace(log, pings=log.pings.select(np.arange(len(log.pings)) < 20))
-    config = SmootherConfig(fixed_profile=True)  # QR already
+    config = SmootherConfig().with_options(fixed_profile=True)  # QR already
     k_fail, error = _first_failure(log, config)
     assert k_fail == 0
     assert "Indeterminate" in error
@@ -127,7 +129,7 @@ def test_a_degenerate_eof_mode_does_not_crash(factorization):
         HistoricalCast(time_s=2.0, east_m=0.0, north_m=0.0, group="a", profile=WINTER),
     )
     log = mission(30.0, casts=casts)
-    config = SmootherConfig(factorization=factorization, use_velocimeter=False)
+    config = SmootherConfig().with_options(factorization=factorization, use_velocimeter=False)
     model, _ = build_ssp_model(log, config, 0.0, 0.0)
     assert model.n_coefficients == 2
     assert model.basis.prior_variance[1] < 1e-20 * model.basis.prior_variance[0]
@@ -145,7 +147,7 @@ def test_a_contact_seen_once_does_not_crash(factorization):
     log = mission(30.0, contacts=[(0.0, 400.0)])
     first = np.arange(len(log.detections)) == 0
     log = dataclasses.replace(log, detections=log.detections.select(first))
-    est = smooth_online(log, SmootherConfig(factorization=factorization))
+    est = smooth_online(log, SmootherConfig().with_options(factorization=factorization))
     assert est.contact_id.size == 1
     assert np.isfinite(est.contact_m).all()
     assert np.isfinite(est.contact_cov_m2).all()
@@ -181,7 +183,7 @@ def _chain_ping(k, current, *, extra=None):
 
 def _run_chain(lag, n, k_bad, extra):
     """Drive _RecoveringSolver as smooth_online does (time stamps, frozen keys)."""
-    solver = _RecoveringSolver(SmootherConfig(fixed_lag_s=lag))
+    solver = _RecoveringSolver(SmootherConfig().with_options(fixed_lag_s=lag))
     current, frozen, last_seen = gtsam.Values(), gtsam.Values(), {}
     for k in range(n):
         graph, values = _chain_ping(k, current, extra=extra if k == k_bad else None)

@@ -225,7 +225,7 @@ def test_toml_dumps_round_trips_scenario_files(path):
         (TINY + "\n[study2]\n", "unknown table [study2]"),
         (TINY.replace("root_seed", "rootseed"), "unknown key 'rootseed'"),
         (TINY.replace("duration_s", "duraton_s"), "unknown key 'duraton_s'"),
-        (TINY + "\n[method_options.isam2]\nhuberk = 2.0\n", "unknown key 'huberk'"),
+        (TINY + "\n[method_options.isam2]\nhuberk = 2.0\n", "no option 'huberk'"),
         (TINY + "\n[method_options.batch]\nhuber_k = 2.0\n", "[method_options.batch]"),
         (TINY.replace("root_seed = 1", "chart = 1"), "'chart' must be true or false"),
     ],

@@ -25,11 +25,12 @@ business; which detections make one is decided here, once.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import chi2
+
+from graphslam.validation import check_config, check_flags
 
 # chi2(3) 99 % quantile: the innovation gate of every estimator.
 GATE_PROBABILITY = 0.99
@@ -39,11 +40,15 @@ NEW_CONTACT_ID = 1_000_000
 
 
 @dataclass(frozen=True, kw_only=True)
-class ConfirmationRule:
-    """When unassociated detections at one place become a contact (defaults in brackets).
+class AssociationConfig:
+    """How detections without a track id are associated, shared by every estimator.
 
-    Parameters
+    Parameters (defaults in brackets)
     ----------
+    enabled : bool
+        Associate detections without a track id to contacts (gating) and
+        start new contacts from repeated unassociated detections [True];
+        False: leave them out.
     radius_m : float
         How close (m, horizontally) two inversions must fall to be one
         tentative contact [40].
@@ -57,29 +62,14 @@ class ConfirmationRule:
         Most pings between consecutive hits of one tentative contact [3].
     """
 
+    enabled: bool = True
     radius_m: float = 40.0
     hits: int = 3
     window_pings: int = 3
 
-    @classmethod
-    def of(cls, config) -> ConfirmationRule:
-        """The rule of an estimator's config (``tentative_radius_m``, ``confirm_hits``,
-        ``confirm_window_pings``: the same fields in every estimator's config)."""
-        return cls(
-            radius_m=config.tentative_radius_m,
-            hits=config.confirm_hits,
-            window_pings=config.confirm_window_pings,
-        )
-
     def __post_init__(self) -> None:
-        name = type(self).__name__
-        if not (isinstance(self.radius_m, int | float) and math.isfinite(self.radius_m)
-                and self.radius_m > 0):  # fmt: skip
-            raise ValueError(f"{name}.radius_m = {self.radius_m!r} must be a finite number > 0")
-        for f in ("hits", "window_pings"):
-            v = getattr(self, f)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}.{f} = {v!r} must be an integer >= 1")
+        check_config(self, positive=("radius_m",), integer_min={"hits": 1, "window_pings": 1})
+        check_flags(self, "enabled")
 
 
 @dataclass(eq=False)
@@ -93,9 +83,9 @@ class Tentative:
 
 @dataclass
 class TentativeContacts:
-    """Unassociated detections waiting for confirmation (:class:`ConfirmationRule`).
+    """Unassociated detections waiting for confirmation (:class:`AssociationConfig`).
 
-    >>> t = TentativeContacts(ConfirmationRule(hits=2))
+    >>> t = TentativeContacts(AssociationConfig(hits=2))
     >>> t.hit(0, np.array([0.0, 0.0, 50.0]), "a") is None
     True
     >>> confirmed = t.hit(1, np.array([10.0, 0.0, 52.0]), "b")
@@ -103,7 +93,7 @@ class TentativeContacts:
     ([5.0, 0.0, 51.0], ['a', 'b'], 0)
     """
 
-    rule: ConfirmationRule = field(default_factory=ConfirmationRule)
+    rule: AssociationConfig = field(default_factory=AssociationConfig)
     items: list[Tentative] = field(default_factory=list)
 
     def __len__(self) -> int:

@@ -41,7 +41,7 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
     by an :class:`~graphslam.factors.acoustic.AcousticBlock` (compiled code over all
     CPUs, each eigenray continued from the previous iterate's) instead of
     one Python callback per factor; the other factors are GTSAM's. At most
-    ``config.batch_iterations`` linearizations. Initial values come from a
+    ``config.batch.iterations`` linearizations. Initial values come from a
     dead-reckoning sweep of the same builder; marginals, when asked for,
     from one QR iSAM2 batch update at the solution. ``info["batch_iterations"]``,
     ``info["batch_error"]`` and, per accepted step, ``info["batch_errors"]``
@@ -59,7 +59,7 @@ def smooth_batch(log: MissionLog, config: SmootherConfig | None = None) -> Estim
         values,
         block=block,
         ordering=batch_ordering(rest, terms),
-        max_iterations=config.batch_iterations,
+        max_iterations=config.batch.iterations,
     )
     block.store(result)  # the fault report reads the final evaluations
     isam = None

@@ -28,7 +28,6 @@ from graphslam.acoustics.raytrace import invert
 from graphslam.backend.association import (
     GATE_CHI2,
     NEW_CONTACT_ID,
-    ConfirmationRule,
     TentativeContacts,
 )
 from graphslam.backend.config import SmootherConfig
@@ -88,7 +87,7 @@ class GraphBuilder:
         self.epoch_group, self._epoch_of_ping = self._plan_epochs()
         self.stats = FactorStats()
         # The measurements of each ping, by the rule every estimator shares.
-        self.stream = ping_stream(log, fix_window_s=self.config.fix_window_s)
+        self.stream = ping_stream(log, fix_window_s=self.config.fixes.window_s)
         self.figures = self.stream.figures
         self.contacts_seen: dict[int, int] = {}
         # contact id -> [(first ping, j of its variable L(j))]: one variable per contact,
@@ -106,7 +105,7 @@ class GraphBuilder:
         self.n_fixes = 0  # NAV fix factors added
         self.associated = 0
         self.n_new_contacts = 0
-        self.tentative = TentativeContacts(ConfirmationRule.of(self.config))
+        self.tentative = TentativeContacts(self.config.association)
         self.patches: dict[tuple[int, int], int] = {}  # live patch of each cell
         self.n_patches = 0
         self.pending: dict[int, list] = {}
@@ -127,7 +126,7 @@ class GraphBuilder:
         group = self.epoch_group[epoch]
         if group not in self._models:
             self._models[group] = build_ssp_model(
-                self.log, replace(self.config, eof_group=group), 0.0, 0.0
+                self.log, replace(self.config.ssp, eof_group=group), 0.0, 0.0
             )[0]
         return self._models[group]
 
@@ -183,7 +182,7 @@ class GraphBuilder:
                 values.insert(A(0), np.zeros(k_coeff))
             elif self.epoch_group[epoch] == self.epoch_group[epoch - 1]:
                 graph.add(
-                    linear.eof_random_walk(epoch - 1, np.full(k_coeff, cfg.eof_walk_sigma_mps))
+                    linear.eof_random_walk(epoch - 1, np.full(k_coeff, cfg.epochs.walk_sigma_mps))
                 )
                 values.insert(A(epoch), estimate_of(A(epoch - 1)).copy())
             else:
@@ -192,17 +191,17 @@ class GraphBuilder:
                 graph.add(linear.eof_prior(epoch, model.basis.prior_variance))
                 graph.add(
                     linear.eof_crossing(
-                        epoch - 1, transfer, offset, np.full(k_coeff, cfg.eof_crossing_sigma_mps)
+                        epoch - 1, transfer, offset, np.full(k_coeff, cfg.epochs.crossing_sigma_mps)
                     )
                 )
                 values.insert(A(epoch), transfer @ estimate_of(A(epoch - 1)) + offset)
         # Depth sensor and velocimeter at the ping time.
         if np.isfinite(ping.depth_m):
             graph.add(linear.depth_measurement(k, ping.depth_m, figures.sigma_depth_m))
-        if cfg.use_velocimeter and k_coeff and np.isfinite(ping.speed_mps):
+        if cfg.ssp.use_velocimeter and k_coeff and np.isfinite(ping.speed_mps):
             c = ping.speed_mps
             sigma = figures.sigma_speed_mps
-            if cfg.representation_error:
+            if cfg.ssp.representation_error:
                 z_array = float(values.atVector(X(k))[2])
                 basis = model.basis
                 repr_sigma = np.interp(z_array, basis.depth_m, basis.residual_sigma_mps)
@@ -213,7 +212,7 @@ class GraphBuilder:
             east, north = fix.position_m
             graph.add(linear.nav_fix(k, east, north, fix.sigma_m, lead_s=fix.lead_s))
             self.n_fixes += 1
-        if ping.fixes and cfg.fix_resets_bias:
+        if ping.fixes and cfg.fixes.resets_bias:
             graph.add(linear.bias_prior(k, np.zeros(2), FIX_RESET_SIGMA_MPS))
         # FLS detections (first, contacts that waited for an eigenray).
         if self.pending:
@@ -225,11 +224,11 @@ class GraphBuilder:
                 unlabelled.append(arrival)
                 continue
             self._add_observation(graph, values, k, cid, arrival, sonar_guess, estimate_of)
-        if unlabelled and cfg.associate:
+        if unlabelled and cfg.association.enabled:
             self._associate(graph, values, k, unlabelled, sonar_guess, estimate_of, epoch)
         else:
             self.skipped_unlabelled += len(unlabelled)
-        if cfg.seabed and len(ping.fan_rows) and k % max(1, cfg.seabed_every_pings) == 0:
+        if cfg.seabed.enabled and len(ping.fan_rows) and k % max(1, cfg.seabed.every_pings) == 0:
             self._seabed(graph, values, ping, sonar_guess, estimate_of, epoch)
         return graph, values
 
@@ -239,7 +238,7 @@ class GraphBuilder:
         k, heading, rows = ping.index, ping.heading_rad, ping.fan_rows
         if rows.size < 3:
             return  # a patch's factor needs three returns of the ping
-        n_use = min(rows.size, max(3, int(cfg.seabed_returns_per_ping)))
+        n_use = min(rows.size, max(3, int(cfg.seabed.returns_per_ping)))
         rows = rows[np.unique(np.linspace(0, rows.size - 1, n_use).round().astype(int))]
         figures = self.figures
         sig_t = figures.sigma_time_s
@@ -296,8 +295,8 @@ class GraphBuilder:
                 sonar_guess,
                 plane,
                 coeff,
-                roughness_m=cfg.seabed_roughness_m,
-                representation=cfg.representation_error,
+                roughness_m=cfg.seabed.roughness_m,
+                representation=cfg.ssp.representation_error,
             )
             if not np.isfinite(sig).any():
                 continue
@@ -335,11 +334,11 @@ class GraphBuilder:
             values.insert(L(j), guess)
             graph.add(linear.contact_prior(j, guess, np.full(3, cfg.contact_prior_sigma_m)))
             found = self._seabed_patch(guess)
-            if cfg.contact_on_seabed_sigma_m is not None and found is not None:
-                graph.add(on_seabed_factor(j, *found, cfg.contact_on_seabed_sigma_m))
+            if cfg.seabed.contact_sigma_m is not None and found is not None:
+                graph.add(on_seabed_factor(j, *found, cfg.seabed.contact_sigma_m))
             self.contacts_seen.setdefault(cid, k)
         extra = None
-        if cfg.representation_error and self.model_of(epoch).n_coefficients:
+        if cfg.ssp.representation_error and self.model_of(epoch).n_coefficients:
             # Linearized once, at the guess: the noise model of a factor is fixed.
             key = A(epoch)
             coeff = values.atVector(key) if values.exists(key) else estimate_of(key)
@@ -549,7 +548,7 @@ class GraphBuilder:
                 candidates.append(np.array([point[0], point[1], bottom]))
         if not candidates:
             return None
-        if self.config.contact_on_seabed_sigma_m is not None and len(candidates) > 1:
+        if self.config.seabed.contact_sigma_m is not None and len(candidates) > 1:
             # A bottom contact with a seabed estimate under it starts on the seabed,
             # under the first inversion; its on-seabed factor holds it there while
             # the acoustic factors wait for an eigenray.
@@ -576,14 +575,14 @@ class GraphBuilder:
 
     def _cells(self, east, north):
         """Patch cell indices of points (the grid is centred on the first fan)."""
-        size = float(self.config.seabed_patch_m)
+        size = float(self.config.seabed.patch_m)
         e0, n0 = self.patch_anchor
         e = np.nan_to_num(np.asarray(east, dtype=float) - e0)
         n = np.nan_to_num(np.asarray(north, dtype=float) - n0)
         return np.floor(e / size + 0.5).astype(int), np.floor(n / size + 0.5).astype(int)
 
     def _cell_origin(self, cell) -> tuple[float, float]:
-        size = float(self.config.seabed_patch_m)
+        size = float(self.config.seabed.patch_m)
         return (self.patch_anchor[0] + cell[0] * size, self.patch_anchor[1] + cell[1] * size)
 
     def _seabed_patch(self, point) -> tuple[int, tuple[float, float]] | None:

@@ -1,24 +1,43 @@
-"""The smoother's configuration: one frozen dataclass that checks itself.
+"""The smoother's configuration: small frozen parts that check themselves, composed.
 
-:class:`SmootherConfig` documents every option with its default and raises
-``ValueError`` naming the field and value where it is made (a study file,
-``--config``, a notebook). The graph builder (:mod:`graphslam.backend.builder`),
-the online and batch solvers read it; the baselines share its SSP model,
-fix and association settings (``graphslam.baselines.contract.SHARED_FIELDS``).
+:class:`SmootherConfig` holds one part per concern. Three parts are shared
+by composition with the baselines (``graphslam.baselines``), so that a
+comparison runs on the same models and rules and any difference between
+methods is deliberate and visible where a config is made:
+
+- :class:`SspModelConfig` — the EOF group, modes, representation error,
+  a fixed profile, the velocimeter;
+- :class:`FixConfig` — which NAV fix belongs to which ping, and the β reset;
+- :class:`~graphslam.backend.association.AssociationConfig` — association and
+  contact confirmation.
+
+Smoother-only parts: :class:`EpochConfig` (SSP epochs along the track),
+:class:`Isam2Config`, :class:`BatchConfig`, :class:`SeabedConfig`. Every
+part raises ``ValueError`` naming its field and value in ``__post_init__``.
+
+Options given by name — a study file's ``[methods.isam2]`` table, a
+benchmark's ``--config``, a notebook — go through
+:meth:`SmootherConfig.with_options`, which takes a part's field as
+``"part.field"`` (or a nested table) and the flat names of earlier versions
+(``seabed_roughness_m``, ``fix_window_s``, …: :data:`FLAT_NAMES`).
+
+>>> cfg = SmootherConfig().with_options({"isam2.factorization": "CHOLESKY"}, seabed_roughness_m=6.0)
+>>> cfg.seabed.roughness_m, cfg.isam2.factorization, cfg.fixes.window_s
+(6.0, 'CHOLESKY', 1.0)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
-from graphslam.backend.association import (
-    ConfirmationRule,
-)
-from graphslam.validation import check_config
+from graphslam.backend.association import AssociationConfig
+from graphslam.validation import check_choice, check_config, check_flags
 
 # iSAM2 relinearizes a variable when a component of its update exceeds these
-# (SmootherConfig.relinearize_threshold): positions, contacts and seabed depth in m
+# (Isam2Config.relinearize_threshold): positions, contacts and seabed depth in m
 # (seabed slopes: that depth over half a patch), EOF coefficients in m/s, and the
 # INS bias, which only linear factors touch, effectively never. An acoustic factor
 # linearized δ away from the estimate errs by about δ²/2r in range (5 mm for 1 m
@@ -29,8 +48,8 @@ RELINEARIZE_THRESHOLDS = (("x", 1.0), ("l", 0.5), ("s", 0.2), ("a", 0.05), ("b",
 
 
 @dataclass(frozen=True, kw_only=True)
-class SmootherConfig:
-    """Options of the factor-graph smoother (defaults in brackets).
+class SspModelConfig:
+    """The sound speed model, shared by every estimator (defaults in brackets).
 
     Parameters
     ----------
@@ -47,7 +66,56 @@ class SmootherConfig:
         eigenray, to each acoustic factor's noise [True]. Without it a
         velocimeter of 0.02 m/s forces the truncated model through c(z_k)
         and distorts the rest of the column.
-    eof_epoch_pings : int or None
+    fixed_profile : bool
+        Do not estimate the SSP: use the basis mean as a known profile [False].
+    use_velocimeter : bool
+        Use the sound velocimeter [True].
+    """
+
+    eof_group: str | None = None
+    n_eof_modes: int | None = None
+    representation_error: bool = True
+    fixed_profile: bool = False
+    use_velocimeter: bool = True
+
+    def __post_init__(self) -> None:
+        check_config(self, integer_min={"n_eof_modes": 1})
+        check_flags(self, "representation_error", "fixed_profile", "use_velocimeter")
+        if self.eof_group is not None and not isinstance(self.eof_group, str):
+            raise ValueError(
+                f"SspModelConfig.eof_group = {self.eof_group!r}: a group name or None"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class FixConfig:
+    """NAV fixes, shared by every estimator (defaults in brackets).
+
+    Parameters
+    ----------
+    window_s : float
+        A fix belongs to its nearest ping when within this time (s) [1.0];
+        it is carried to the ping through the INS (graphslam.missionlog.pings).
+    resets_bias : bool
+        A NAV fix resets the INS (the seed's "fix resets β"): β = 0 at that
+        ping [True].
+    """
+
+    window_s: float = 1.0
+    resets_bias: bool = True
+
+    def __post_init__(self) -> None:
+        check_config(self, positive=("window_s",))
+        check_flags(self, "resets_bias")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EpochConfig:
+    """SSP epochs along the track (the smoother's; defaults in brackets).
+
+    Parameters
+    ----------
+    every_pings : int or None
         Start a new SSP epoch every this many pings, tied to the previous
         one by a random walk [None: one epoch for the whole log]. Where the
         water changes along the track one profile cannot follow it: on
@@ -56,50 +124,185 @@ class SmootherConfig:
         within 2σ (``tests/test_acceptance.py``). Not the default: on the
         seed-5.2 loop 100-ping epochs made the SSP worse on two of three
         seeds (1.2 → 4.3 and 1.2 → 1.7 m/s; 4.3 → 3.5 on the third).
-    eof_walk_sigma_mps : float
-        1σ change of each coefficient between epochs (m/s) [0.5].
-    eof_crossing : bool
-        With ``eof_group`` None: start a new epoch with the local group's EOF
-        basis where the dead-reckoned track enters another historical-cast
-        group's area (the nearest cast's group changes) [True];
-        docs/eof_crossing.md.
-    eof_crossing_sigma_mps : float
+    walk_sigma_mps : float
+        1σ change of each coefficient from one epoch to the next (m/s per
+        epoch) [0.5]. (The filters' process noise on the coefficients is a
+        rate, per √s: ``EkfConfig.eof_walk_mps_per_sqrt_s``.)
+    crossing : bool
+        With no ``eof_group`` set: start a new epoch with the local group's
+        EOF basis where the dead-reckoned track enters another
+        historical-cast group's area (the nearest cast's group changes)
+        [True]; docs/eof_crossing.md.
+    crossing_sigma_mps : float
         1σ of each new-basis coefficient about the old profile carried over
         at a crossing (m/s) [2.0]; the new group's own prior applies too.
-    fixed_profile : bool
-        Do not estimate the SSP: use the basis mean as a known profile [False].
-    use_velocimeter : bool
-        Add the sound velocimeter factors [True].
-    huber_k : float or None
-        Huber threshold of the acoustic factors in σ [3.0]; None: Gaussian.
-    initial_bias_sigma_mps : float
-        Prior 1σ of β at the first ping (m/s) [0.05].
-    fix_resets_bias : bool
-        A NAV fix resets the INS: tight prior β = 0 at that ping [True].
-    fix_window_s : float
-        A fix belongs to a ping within this time (s) [1.0].
+    """
+
+    every_pings: int | None = None
+    walk_sigma_mps: float = 0.5
+    crossing: bool = True
+    crossing_sigma_mps: float = 2.0
+
+    def __post_init__(self) -> None:
+        check_config(
+            self,
+            positive=("walk_sigma_mps", "crossing_sigma_mps"),
+            integer_min={"every_pings": 1},
+        )
+        check_flags(self, "crossing")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Isam2Config:
+    """The online solver (defaults in brackets).
+
+    Parameters
+    ----------
     relinearize_threshold : float or tuple of (str, float)
         iSAM2 relinearizes a variable when a component of its update exceeds
         this: one number for every component of every variable (GTSAM's own
         form), or per variable kind, ``(("x", 0.2), ...)`` by the key letters
-        of :mod:`graphslam.factors.keys` in their units (seabed slopes: the depth
-        threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`: 1 m
-        for positions, 0.5 m for contacts]. The uniform 0.01 of earlier
-        versions relinearized nearly every acoustic factor at every ping;
-        0.2 m for positions and contacts still let the count grow with the
-        mission.
+        of :mod:`graphslam.factors.keys` in their units (seabed slopes: the
+        depth threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`:
+        1 m for positions, 0.5 m for contacts]. A uniform 0.01 relinearized
+        nearly every acoustic factor at every ping; 0.2 m for positions and
+        contacts still let the count grow with the mission.
     factorization : str
-        iSAM2 factorization, "QR" (robust to ill-conditioning) or "CHOLESKY" ["QR"].
-    batch_iterations : int
-        Most linearizations of the batch smoother's Levenberg-Marquardt [10].
+        "QR" (robust to ill-conditioning) or "CHOLESKY" ["QR"].
     optimizer : str
         "gauss-newton" or "dogleg" (iSAM2 with a trust region, which
         evaluates the error of the whole graph at every update, so its
         latency grows with the mission) ["gauss-newton"].
+    """
+
+    relinearize_threshold: float | tuple[tuple[str, float], ...] = RELINEARIZE_THRESHOLDS
+    factorization: str = "QR"
+    optimizer: str = "gauss-newton"
+
+    def __post_init__(self) -> None:
+        _check_thresholds(type(self).__name__, self.relinearize_threshold)
+        check_choice(self, "factorization", ("QR", "CHOLESKY"))
+        check_choice(self, "optimizer", ("gauss-newton", "dogleg"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class BatchConfig:
+    """The offline solver (defaults in brackets).
+
+    Parameters
+    ----------
+    iterations : int
+        Most linearizations of the batch smoother's Levenberg-Marquardt [10].
+    """
+
+    iterations: int = 10
+
+    def __post_init__(self) -> None:
+        check_config(self, integer_min={"iterations": 1})
+
+
+@dataclass(frozen=True, kw_only=True)
+class SeabedConfig:
+    """The seabed factors (defaults in brackets).
+
+    Parameters
+    ----------
+    enabled : bool
+        Add the seabed factors (:mod:`graphslam.factors.seabed`): each ping's
+        FLS bottom returns must lie on the local seabed plane, estimated per
+        patch [True]. They make the SSP observable from the bottom itself (a
+        wrong profile bends the inverted seabed).
+    patch_m : float
+        Side of the square seabed patches, each its own plane (m) [3000];
+        the grid of patches is centred on the first ping's fan.
+    roughness_m : float
+        1σ of the seabed about its patch plane (m) [10.0]: five times the
+        simulated worlds' 2 m RMS, because that roughness is correlated over
+        hundreds of metres and consecutive fans see it again (counted as
+        white, it makes the SSP and the contacts' σ optimistic). Contact
+        ANEES over 20 seeds of sab-transit-segment, interval [0.82, 1.20]:
+        1.01 with 10 m, 1.42 with 6 m (position ANEES 0.70 with either);
+        over seeds 41, 1-5 of seed-4.1: 1.15 with 10 m, 1.98 with 6 m,
+        interval [0.46, 1.75] (``benchmarks/consistency_mc.py [--scenario
+        ...] --config '{"seabed.roughness_m": 6}'``).
+    returns_per_ping : int
+        Bottom returns used per ping, spread evenly over the fan [32].
+    every_pings : int
+        Use the fan of every n-th ping [2]: consecutive fans see nearly the
+        same seabed, whose roughness is correlated over hundreds of metres.
+    contact_sigma_m : float or None
+        Contacts are bottom objects: a factor ties each to the seabed plane
+        of its patch with this 1σ (m; object height, roughness, and the
+        plane's misfit at the contact) and a new contact starts on the
+        seabed estimate [10.0]. None: contacts anywhere in the water column,
+        placed by inversion alone.
+    """
+
+    enabled: bool = True
+    patch_m: float = 3000.0
+    roughness_m: float = 10.0
+    returns_per_ping: int = 32
+    every_pings: int = 2
+    contact_sigma_m: float | None = 10.0
+
+    def __post_init__(self) -> None:
+        check_config(
+            self,
+            positive=("patch_m", "roughness_m", "contact_sigma_m"),
+            integer_min={"returns_per_ping": 3, "every_pings": 1},
+        )
+        check_flags(self, "enabled")
+
+
+PARTS = {
+    "ssp": SspModelConfig,
+    "fixes": FixConfig,
+    "association": AssociationConfig,
+    "epochs": EpochConfig,
+    "isam2": Isam2Config,
+    "batch": BatchConfig,
+    "seabed": SeabedConfig,
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class SmootherConfig:
+    """Options of the factor-graph smoother: its parts, and its own (defaults in brackets).
+
+    Parameters
+    ----------
+    ssp : SspModelConfig
+        The sound speed model (shared with the baselines).
+    fixes : FixConfig
+        NAV fixes (shared with the baselines).
+    association : AssociationConfig
+        Association and contact confirmation (shared with the baselines).
+    epochs : EpochConfig
+        SSP epochs along the track.
+    isam2 : Isam2Config
+        The online solver.
+    batch : BatchConfig
+        The offline solver.
+    seabed : SeabedConfig
+        The seabed factors.
+    huber_k : float or None
+        Huber threshold of the acoustic factors in σ [3.0]; None: Gaussian.
+    initial_bias_sigma_mps : float
+        Prior 1σ of β at the first ping (m/s) [0.05].
+    association_sigma_m : float
+        Gate spread of a contact's position (m) [15]: the smoother's S of the
+        innovation gate (a filter uses its own state covariance).
     contact_prior_sigma_m : float
         A weak prior (1σ, m) on each new contact around its first inversion
         [300]: it keeps the system determinate while a contact's factors are
         inactive (no eigenray at the current estimate).
+    contact_init_delay_pings : int
+        A new contact waits this many pings before it is placed by inverting
+        its latest detection with the SSP estimate of then [2]: the seabed
+        factors of the first pings have corrected the historical profile by
+        then, and a contact placed with the wrong profile can sit on the
+        wrong ray family (a near-surface point for a refracted arrival) from
+        which the solver does not return. 0: place it at once.
     fixed_lag_s : float or None
         Online only: keep poses and biases of the last ``fixed_lag_s``
         seconds in the smoother and marginalize older ones
@@ -109,129 +312,157 @@ class SmootherConfig:
         contact detected again after its variable left starts again as a
         new variable (``GraphBuilder.retire``): the revisit does not close
         the loop, which takes the full smoother.
-    associate : bool
-        Associate detections without a track id to contacts (gating) and
-        start new contacts from repeated unassociated detections [True];
-        False: skip them.
-    association_sigma_m, tentative_radius_m, confirm_hits, confirm_window_pings
-        Gate spread of a contact's position (m) [15]; how close (m) two
-        inversions must fall to be one tentative contact [40]; detections that
-        confirm it [3] within this many pings [3]. With 2, pairs of false
-        alarms (0.5 per ping in the seed's scenarios) started spurious
-        contacts whose later false-alarm associations dragged the track: on
-        one seed-5.2-revisit log the bias estimate jumped 0.7 m/s and the
-        final error reached 137 m (1.6 m RMSE and 9.4 m final with 3).
     marginals : bool
         Compute marginal covariances of every variable [True].
-    contact_init_delay_pings : int
-        A new contact waits this many pings before it is placed by inverting
-        its latest detection with the SSP estimate of then [2]: the seabed
-        factors of the first pings have corrected the historical profile by
-        then, and a contact placed with the wrong profile can sit on the
-        wrong ray family (a near-surface point for a refracted arrival) from
-        which the solver does not return. 0: place it at once.
-    contact_on_seabed_sigma_m : float or None
-        Contacts are bottom objects: a factor ties each to the seabed plane
-        of its patch with this 1σ (m; object height, roughness, and the
-        plane's misfit at the contact) and a new contact starts on the
-        seabed estimate [10.0]. None: contacts anywhere
-        in the water column, placed by inversion alone.
-    seabed : bool
-        Add the seabed factors (:mod:`graphslam.factors.seabed`): each ping's FLS
-        bottom returns must lie on the local seabed plane, estimated per
-        patch [True]. They make the SSP observable from the bottom itself
-        (a wrong profile bends the inverted seabed).
-    seabed_patch_m : float
-        Side of the square seabed patches, each its own plane (m) [3000];
-        the grid of patches is centred on the first ping's fan.
-    seabed_roughness_m : float
-        1σ of the seabed about its patch plane (m) [10.0]: five times the
-        simulated worlds' 2 m RMS, because that roughness is correlated over
-        hundreds of metres and consecutive fans see it again (counted as
-        white, it makes the SSP and the contacts' σ optimistic). Contact
-        ANEES over 20 seeds of sab-transit-segment, interval [0.82, 1.20]:
-        1.01 with 10 m, 1.42 with 6 m (position ANEES 0.70 with either);
-        over seeds 41, 1-5 of seed-4.1: 1.15 with 10 m, 1.98 with 6 m,
-        interval [0.46, 1.75] (``benchmarks/consistency_mc.py [--scenario
-        ...] --config '{"seabed_roughness_m": 6}'``).
-    seabed_returns_per_ping : int
-        Bottom returns used per ping, spread evenly over the fan [32].
-    seabed_every_pings : int
-        Use the fan of every n-th ping [2]: consecutive fans see nearly the
-        same seabed, whose roughness is correlated over hundreds of metres.
     """
 
-    eof_group: str | None = None
-    n_eof_modes: int | None = None
-    representation_error: bool = True
-    eof_epoch_pings: int | None = None
-    eof_walk_sigma_mps: float = 0.5
-    eof_crossing: bool = True
-    eof_crossing_sigma_mps: float = 2.0
-    fixed_profile: bool = False
-    use_velocimeter: bool = True
+    ssp: SspModelConfig = field(default_factory=SspModelConfig)
+    fixes: FixConfig = field(default_factory=FixConfig)
+    association: AssociationConfig = field(default_factory=AssociationConfig)
+    epochs: EpochConfig = field(default_factory=EpochConfig)
+    isam2: Isam2Config = field(default_factory=Isam2Config)
+    batch: BatchConfig = field(default_factory=BatchConfig)
+    seabed: SeabedConfig = field(default_factory=SeabedConfig)
     huber_k: float | None = 3.0
     initial_bias_sigma_mps: float = 0.05
-    fix_resets_bias: bool = True
-    fix_window_s: float = 1.0
-    relinearize_threshold: float | tuple[tuple[str, float], ...] = RELINEARIZE_THRESHOLDS
-    factorization: str = "QR"
-    batch_iterations: int = 10
-    marginals: bool = True
-    optimizer: str = "gauss-newton"
-    contact_prior_sigma_m: float = 300.0
-    fixed_lag_s: float | None = None
-    associate: bool = True
     association_sigma_m: float = 15.0
-    tentative_radius_m: float = ConfirmationRule.radius_m
-    confirm_hits: int = ConfirmationRule.hits
-    confirm_window_pings: int = ConfirmationRule.window_pings
+    contact_prior_sigma_m: float = 300.0
     contact_init_delay_pings: int = 2
-    contact_on_seabed_sigma_m: float | None = 10.0
-    seabed: bool = True
-    seabed_patch_m: float = 3000.0
-    seabed_roughness_m: float = 10.0
-    seabed_returns_per_ping: int = 32
-    seabed_every_pings: int = 2
+    fixed_lag_s: float | None = None
+    marginals: bool = True
 
     def __post_init__(self) -> None:
-        # Checked where it is made (a study file, --config, a notebook): ValueError
-        # naming the field and value.
+        check_parts(self)
         check_config(
             self,
             positive=(
-                "eof_walk_sigma_mps",
-                "eof_crossing_sigma_mps",
-                "initial_bias_sigma_mps",
-                "fix_window_s",
-                "contact_prior_sigma_m",
-                "association_sigma_m",
-                "tentative_radius_m",
                 "huber_k",
+                "initial_bias_sigma_mps",
+                "association_sigma_m",
+                "contact_prior_sigma_m",
                 "fixed_lag_s",
-                "contact_on_seabed_sigma_m",
-                "seabed_patch_m",
-                "seabed_roughness_m",
             ),
-            integer_min={
-                "n_eof_modes": 1,
-                "confirm_hits": 1,
-                "confirm_window_pings": 1,
-                "eof_epoch_pings": 1,
-                "batch_iterations": 1,
-                "contact_init_delay_pings": 0,
-                "seabed_returns_per_ping": 3,
-                "seabed_every_pings": 1,
-            },
+            integer_min={"contact_init_delay_pings": 0},
         )
-        name = type(self).__name__
-        _check_thresholds(name, self.relinearize_threshold)
-        if self.factorization not in ("QR", "CHOLESKY"):
-            raise ValueError(f"{name}.factorization = {self.factorization!r}: 'QR' or 'CHOLESKY'")
-        if self.optimizer not in ("dogleg", "gauss-newton"):
-            raise ValueError(f"{name}.optimizer = {self.optimizer!r}: 'dogleg' or 'gauss-newton'")
-        if self.eof_group is not None and not isinstance(self.eof_group, str):
-            raise ValueError(f"{name}.eof_group = {self.eof_group!r}: a group name or None")
+        check_flags(self, "marginals")
+
+    def with_options(self, options: Mapping | None = None, /, **more) -> SmootherConfig:
+        """A copy with options set by name (:func:`with_options`)."""
+        return with_options(self, options, **more)
+
+    def flat(self) -> dict:
+        """Every option as ``{"part.field" or "field": value}`` (the inverse of
+        :meth:`with_options`)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in PARTS:
+                for g in dataclasses.fields(value):
+                    out[f"{f.name}.{g.name}"] = getattr(value, g.name)
+            else:
+                out[f.name] = value
+        return out
+
+
+# Flat option names of earlier versions (study files, --config) -> (part, field).
+FLAT_NAMES = {
+    "eof_group": ("ssp", "eof_group"),
+    "n_eof_modes": ("ssp", "n_eof_modes"),
+    "representation_error": ("ssp", "representation_error"),
+    "fixed_profile": ("ssp", "fixed_profile"),
+    "use_velocimeter": ("ssp", "use_velocimeter"),
+    "fix_window_s": ("fixes", "window_s"),
+    "fix_resets_bias": ("fixes", "resets_bias"),
+    "associate": ("association", "enabled"),
+    "tentative_radius_m": ("association", "radius_m"),
+    "confirm_hits": ("association", "hits"),
+    "confirm_window_pings": ("association", "window_pings"),
+    "eof_epoch_pings": ("epochs", "every_pings"),
+    "eof_walk_sigma_mps": ("epochs", "walk_sigma_mps"),
+    "eof_crossing": ("epochs", "crossing"),
+    "eof_crossing_sigma_mps": ("epochs", "crossing_sigma_mps"),
+    "relinearize_threshold": ("isam2", "relinearize_threshold"),
+    "factorization": ("isam2", "factorization"),
+    "optimizer": ("isam2", "optimizer"),
+    "batch_iterations": ("batch", "iterations"),
+    "seabed_patch_m": ("seabed", "patch_m"),
+    "seabed_roughness_m": ("seabed", "roughness_m"),
+    "seabed_returns_per_ping": ("seabed", "returns_per_ping"),
+    "seabed_every_pings": ("seabed", "every_pings"),
+    "contact_on_seabed_sigma_m": ("seabed", "contact_sigma_m"),
+}
+
+
+def check_parts(config) -> None:
+    """Raise ``ValueError`` naming the field where a config's part is not of its type."""
+    for f in dataclasses.fields(config):
+        part = PARTS.get(f.name)
+        value = getattr(config, f.name)
+        if part is not None and not isinstance(value, part):
+            raise ValueError(
+                f"{type(config).__name__}.{f.name} = {value!r}: a {part.__name__} "
+                "(or set options by name with with_options)"
+            )
+
+
+def with_options(config, options: Mapping | None = None, /, **more):
+    """A copy of an estimator's config with options set by name.
+
+    Works for every config made of the parts of :data:`PARTS` (the
+    smoother's, the filters'). Names: a top-level field; ``"part.field"``; a
+    part's name with a mapping of its fields (``seabed={"roughness_m": 6}``)
+    or with a part object; or a flat name of :data:`FLAT_NAMES` (earlier
+    versions). Unknown names and bad values raise ``ValueError`` naming them.
+    """
+    items = {**(options or {}), **more}
+    top: dict = {}
+    parts: dict[str, dict] = {}
+    for key, value in items.items():
+        path = _resolve(type(config), key, value)
+        if len(path) == 1:
+            top[path[0]] = value
+        elif path[1] is None:
+            parts.setdefault(path[0], {}).update(value)
+        else:
+            parts.setdefault(path[0], {})[path[1]] = value
+    for name, changes in parts.items():
+        if name in top:
+            raise ValueError(f"{type(config).__name__} option '{name}' given twice")
+        top[name] = dataclasses.replace(getattr(config, name), **changes)
+    return dataclasses.replace(config, **top)
+
+
+def _resolve(config_type, key: str, value) -> tuple:
+    """(field,), (part, field) or (part, None) for an option name of ``config_type``."""
+    name_ = config_type.__name__
+    top = {f.name for f in dataclasses.fields(config_type)}
+    parts = {p: t for p, t in PARTS.items() if p in top}
+    if key == "seabed" and isinstance(value, bool) and "seabed" in parts:
+        return ("seabed", "enabled")  # the flag of earlier versions
+    if key in parts:
+        if isinstance(value, parts[key]):
+            return (key,)
+        if isinstance(value, Mapping):
+            known = {f.name for f in dataclasses.fields(parts[key])}
+            bad = sorted(set(value) - known)
+            if bad:
+                raise ValueError(
+                    f"{name_} option '{key}.{bad[0]}' is unknown "
+                    f"({key} fields: {', '.join(sorted(known))})"
+                )
+            return (key, None)
+        raise ValueError(f"{name_} option '{key}' = {value!r}: a table of its fields")
+    if key in top:
+        return (key,)
+    if key in FLAT_NAMES and FLAT_NAMES[key][0] in parts:
+        return FLAT_NAMES[key]
+    part, _, field_name = key.partition(".")
+    if part in parts and field_name in {f.name for f in dataclasses.fields(parts[part])}:
+        return (part, field_name)
+    names = sorted(top - set(parts)) + sorted(
+        f"{p}.{f.name}" for p, t in parts.items() for f in dataclasses.fields(t)
+    )
+    raise ValueError(f"{name_} has no option '{key}' (options: {', '.join(names)})")
 
 
 def _check_thresholds(name: str, spec) -> None:

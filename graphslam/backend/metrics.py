@@ -5,10 +5,11 @@ with the truth part of the log — track, INS bias, contacts, SSP — and
 checks its consistency by the NEES against two-sided 95 % χ² bounds (the
 seed's "real-time measures of consistency and accuracy"; Bar-Shalom, Li and
 Kirubarajan 2001, §5.4). Names are stable so that studies can tabulate
-them across methods (:func:`metrics_table`). Two reference estimates live
-here too: :func:`dead_reckoning_estimate`, the baseline every method must
-beat, and :func:`truth_estimate`, the truth dressed as an estimate (the
-ceiling, and a fixture for tests). Chart errors are
+them across methods (:func:`metrics_table`). A reference estimate lives
+here too: :func:`truth_estimate`, the truth dressed as an estimate (the
+ceiling, and a fixture for tests); dead reckoning, the baseline every
+method must beat, is an estimator of its own
+(:func:`graphslam.backend.dead_reckoning.dead_reckoning_estimate`). Chart errors are
 :mod:`graphslam.backend.chart`'s and only summarised here on request;
 estimating anything is the estimators' business.
 """
@@ -407,13 +408,37 @@ def _fmt(value, spec: str = "{:.2f}", scale: float = 1.0) -> str:
     return spec.format(v * scale)
 
 
+def anees_outside(m: dict, prefix: str = "position") -> bool:
+    """Whether ``<prefix>_anees`` lies outside its two-sided 95 % interval (False if unknown).
+
+    >>> anees_outside({"position_anees": 0.17, "position_anees_lower": 0.76,
+    ...                "position_anees_upper": 1.27})
+    True
+    """
+    try:
+        value, lo, hi = (float(m[f"{prefix}_anees{s}"]) for s in ("", "_lower", "_upper"))
+    except (KeyError, TypeError, ValueError):
+        return False
+    if not (math.isfinite(value) and math.isfinite(lo) and math.isfinite(hi)):
+        return False
+    return not lo <= value <= hi
+
+
+#: Legend line of :func:`metrics_table` when an ANEES is marked.
+ANEES_LEGEND = (
+    "* ANEES outside its 95 % interval: the estimator's covariance is not consistent with "
+    "its errors (below: too pessimistic; above: overconfident)"
+)
+
+
 def metrics_table(rows: dict[str, dict]) -> str:
     """A fixed-width text table of the main metrics, one line per method.
 
     Columns: position RMSE (m), final position error (m), contact
     horizontal and depth RMSE (m), SSP RMS (m/s), position ANEES with its
     95 % bounds, p99 per-ping latency (ms). Missing or NaN entries print
-    as "-".
+    as "-". An ANEES outside its interval is marked ``*`` and a legend line
+    (:data:`ANEES_LEGEND`) follows the table.
 
     Examples
     --------
@@ -422,11 +447,14 @@ def metrics_table(rows: dict[str, dict]) -> str:
     >>> print(metrics_table({"isam2": row}))  # doctest: +NORMALIZE_WHITESPACE
     method pos RMSE m final m contact h m contact z m SSP RMS m/s ANEES [95 %] p99 lat ms
     isam2        1.23       -           -           -           - 1.00 [0.80, 1.20]      -
+    >>> low = dict(row, position_anees=0.17)
+    >>> print(metrics_table({"imm": low}).splitlines()[1])  # doctest: +NORMALIZE_WHITESPACE
+    imm          1.23       -           -           -           - 0.17* [0.80, 1.20]     -
     """
     name_w = max([6, *(len(str(n)) for n in rows)])
     heads = [c[0] for c in _COLUMNS[:5]] + ["ANEES [95 %]", _COLUMNS[5][0]]
     widths = [max(len(h), 8) for h in heads]
-    widths[5] = max(widths[5], 21)  # "1.25e+03 [0.80, 1.20]"
+    widths[5] = max(widths[5], 22)  # "1.25e+03* [0.80, 1.20]"
 
     def line(first: str, cells: list[str]) -> str:
         return " ".join(
@@ -434,6 +462,7 @@ def metrics_table(rows: dict[str, dict]) -> str:
         )
 
     lines = [line("method", heads)]
+    marked = False
     for name, m in rows.items():
         cells = [_fmt(m.get(key), spec, scale) for _, key, spec, scale in _COLUMNS]
         value = m.get("position_anees")
@@ -441,7 +470,11 @@ def metrics_table(rows: dict[str, dict]) -> str:
         if anees != "-":
             lo = _fmt(m.get("position_anees_lower"))
             hi = _fmt(m.get("position_anees_upper"))
-            anees = f"{anees} [{lo}, {hi}]"
+            star = "*" if anees_outside(m) else ""
+            marked = marked or bool(star)
+            anees = f"{anees}{star} [{lo}, {hi}]"
         cells.insert(5, anees)
         lines.append(line(str(name), cells))
+    if marked:
+        lines.append(ANEES_LEGEND)
     return "\n".join(lines)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 
 import gtsam
 import numpy as np
@@ -32,20 +32,20 @@ log_ = logging.getLogger(__name__)
 
 
 def relinearization_thresholds(config: SmootherConfig, eof_modes=()):
-    """``config.relinearize_threshold`` as iSAM2 takes it: a float or a ``ISAM2ThresholdMap``.
+    """``config.isam2.relinearize_threshold`` as iSAM2 takes it: a float or a ``ISAM2ThresholdMap``.
 
     ``eof_modes`` are the coefficient counts of the graph's EOF epochs: the
     map holds one vector per key letter, so epochs of different sizes (an
     EOF-group crossing) fall back to the smallest threshold on everything.
     """
-    spec = config.relinearize_threshold
+    spec = config.isam2.relinearize_threshold
     if isinstance(spec, int | float):
         return float(spec)
     by_kind = dict(spec)
     modes = set(eof_modes)
     if len(modes) > 1:
         return float(min(by_kind.values()))
-    half_patch = 0.5 * float(config.seabed_patch_m)
+    half_patch = 0.5 * float(config.seabed.patch_m)
     dims = {"x": 3, "l": 3, "b": 2, "a": modes.pop() if modes else 1}
     out = gtsam.ISAM2ThresholdMap()
     for kind, dim in dims.items():
@@ -59,8 +59,8 @@ def isam_params(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2Params:
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(relinearization_thresholds(config, eof_modes))
     params.relinearizeSkip = 1
-    params.setFactorization(config.factorization)
-    if config.optimizer == "dogleg":
+    params.setFactorization(config.isam2.factorization)
+    if config.isam2.optimizer == "dogleg":
         # A trust region: the acoustic factors are strongly nonlinear where a
         # turning point nears a node, and a full Gauss-Newton step can throw
         # a contact out of the water column.
@@ -115,7 +115,7 @@ class _RecoveringSolver:
     def __init__(self, config: SmootherConfig, eof_modes=()) -> None:
         self.config = config
         self.eof_modes = tuple(eof_modes)
-        self.factorization = config.factorization
+        self.factorization = config.isam2.factorization
         self.accepted = gtsam.NonlinearFactorGraph()
         self.stamps: dict[int, float] = {}  # fixed-lag: last time each key was touched
         self.recoveries: list[dict] = []
@@ -123,7 +123,7 @@ class _RecoveringSolver:
 
     def _start(self) -> None:
         params = isam_params(
-            replace(self.config, factorization=self.factorization), self.eof_modes
+            self.config.with_options(factorization=self.factorization), self.eof_modes
         )
         lag = self.config.fixed_lag_s
         if lag is None:

@@ -714,8 +714,8 @@ def runtime_faults(builder, result) -> dict:
         np.asarray(huber_value),
     )
     n_unlabelled = int(np.sum(det.detection_id < 0))
-    if cfg.associate:
-        used = builder.associated + builder.n_new_contacts * cfg.confirm_hits
+    if cfg.association.enabled:
+        used = builder.associated + builder.n_new_contacts * cfg.association.hits
     else:
         used = 0
     report.add_count(

@@ -33,19 +33,26 @@ def choose_eof_group(log: MissionLog, start_east_m: float, start_north_m: float)
 
 
 def build_ssp_model(
-    log: MissionLog, config: SmootherConfig, start_east_m: float, start_north_m: float
+    log: MissionLog, config, start_east_m: float, start_north_m: float
 ) -> tuple[SspModel, str]:
-    group = config.eof_group or choose_eof_group(log, start_east_m, start_north_m)
+    """The SSP model (EOF basis or fixed profile) and its group, as every estimator builds it.
+
+    ``config`` is an :class:`~graphslam.backend.config.SspModelConfig` or any
+    estimator config holding one as ``ssp``. The group is the config's, or
+    that of the cast nearest the start position.
+    """
+    ssp = getattr(config, "ssp", config)
+    group = ssp.eof_group or choose_eof_group(log, start_east_m, start_north_m)
     profiles = [p for p, g in zip(log.cast_profiles(), log.casts.group, strict=True) if g == group]
     if not profiles:
         raise ValueError(f"no historical cast in group '{group}'")
     if len(profiles) < 2:
         return SspModel.fixed(profiles[0]), group
     n_modes = len(profiles) - 1
-    if config.n_eof_modes is not None:
-        n_modes = min(config.n_eof_modes, n_modes)
+    if ssp.n_eof_modes is not None:
+        n_modes = min(ssp.n_eof_modes, n_modes)
     basis = build_eof_basis(profiles, n_modes=n_modes, group=group)
-    if config.fixed_profile:
+    if ssp.fixed_profile:
         return SspModel.fixed(basis.profile(np.zeros(basis.n_modes))), group
     return SspModel.eof(basis), group
 
@@ -76,9 +83,9 @@ def plan_epochs(
     """
     n_ping = len(log.pings)
     crossing = (
-        config.eof_crossing
-        and config.eof_group is None
-        and not config.fixed_profile
+        config.epochs.crossing
+        and config.ssp.eof_group is None
+        and not config.ssp.fixed_profile
         and model.n_coefficients > 0
     )
     groups, epochs = [group], np.zeros(n_ping, dtype=int)
@@ -88,7 +95,7 @@ def plan_epochs(
         if crossing:
             e, n, _ = track.at(log.pings.time_s[k])
             current = choose_eof_group(log, float(e), float(n))
-        every = config.eof_epoch_pings
+        every = config.epochs.every_pings
         if current != groups[-1] or (every and k - start >= int(every)):
             groups.append(current)
             start = k

@@ -25,7 +25,7 @@ import numpy as np
 
 from graphslam.acoustics.model import FlsArrival, SspModel
 from graphslam.acoustics.raytrace import invert
-from graphslam.backend.config import SmootherConfig
+from graphslam.backend.config import SspModelConfig
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.ssp_model import build_ssp_model
 from graphslam.missionlog import MissionLog
@@ -48,12 +48,11 @@ def check_log(log: MissionLog, who: str) -> None:
         raise ValueError(f"{who}: the mission log has no NAV fix to start from")
 
 
-def ssp_model(log: MissionLog, *, eof_group, n_eof_modes, fixed_profile) -> tuple[SspModel, str]:
+def ssp_model(log: MissionLog, ssp: SspModelConfig) -> tuple[SspModel, str]:
     """The SSP model as the smoother builds it (same group choice, same basis)."""
     dr = dead_reckoning(log)
     e0, n0, _ = dr.at(log.pings.time_s[0])
-    cfg = SmootherConfig(eof_group=eof_group, n_eof_modes=n_eof_modes, fixed_profile=fixed_profile)
-    return build_ssp_model(log, cfg, float(e0), float(n0))
+    return build_ssp_model(log, ssp, float(e0), float(n0))
 
 
 def profile_for(model: SspModel, coefficients, *depths):

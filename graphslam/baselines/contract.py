@@ -24,6 +24,7 @@ from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import Protocol, runtime_checkable
 
+from graphslam.backend.config import with_options
 from graphslam.backend.dead_reckoning import dead_reckoning_estimate
 from graphslam.backend.estimate import Estimate
 from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
@@ -223,50 +224,36 @@ def make_estimator(name: str, **options) -> Estimator:
     """
     if name not in ESTIMATORS:
         raise ValueError(f"unknown estimator '{name}' (known: {', '.join(ESTIMATORS)})")
-    config_type = CONFIGS[name]
-    known = {f.name for f in dataclasses.fields(config_type)}
-    bad = sorted(set(options) - known)
-    if bad:
-        raise ValueError(f"{config_type.__name__} has no option '{bad[0]}'")
-    return ESTIMATORS[name](config_type(**options))
+    return ESTIMATORS[name](with_options(CONFIGS[name](), options))
 
 
-SHARED_FIELDS = (
-    "eof_group",
-    "n_eof_modes",
-    "fixed_profile",
-    "representation_error",
-    "fix_resets_bias",
-    "fix_window_s",
-    "associate",
-    "tentative_radius_m",
-    "confirm_hits",
-    "confirm_window_pings",
-)
+# The parts every baseline's config shares with the smoother's, by composition.
+SHARED_PARTS = ("ssp", "fixes", "association")
 
 
 def baseline_config(name: str, smoother_config: SmootherConfig | None = None, **options):
-    """A baseline's config sharing the smoother's SSP model and fix handling.
+    """A baseline's config sharing the smoother's SSP model, fixes and association.
 
-    The fields in :data:`SHARED_FIELDS` that the baseline's config has (the
-    EOF group and modes, a fixed profile, the EOF representation error,
-    whether a fix resets β, the fix window, association and the contact
-    confirmation rule) are taken from ``smoother_config`` so that a
-    comparison runs on identical models and rules; ``options`` set the rest.
-    The IMM takes them into its EKF config.
+    The parts in :data:`SHARED_PARTS` (the SSP model: EOF group and modes,
+    representation error, a fixed profile, the velocimeter; the NAV fixes:
+    window and β reset; association and contact confirmation) are the very
+    objects of ``smoother_config``, so a comparison runs on identical models
+    and rules; ``options`` set the rest by name
+    (:func:`~graphslam.backend.config.with_options`). The IMM takes them into
+    its EKF config.
+
+    >>> cfg = baseline_config("imm", SmootherConfig().with_options(n_eof_modes=2))
+    >>> cfg.ekf.ssp.n_eof_modes, cfg.ekf.association.hits
+    (2, 3)
     """
     smoother_config = smoother_config or SmootherConfig()
-
-    def shared(config_type):
-        have = {f.name for f in dataclasses.fields(config_type)}
-        return {f: getattr(smoother_config, f) for f in SHARED_FIELDS if f in have}
-
+    shared = {p: getattr(smoother_config, p) for p in SHARED_PARTS}
     if name == "imm":
         ekf = options.pop("ekf", ImmConfig().ekf)
-        return ImmConfig(ekf=dataclasses.replace(ekf, **shared(type(ekf))), **options)
+        return with_options(ImmConfig(ekf=dataclasses.replace(ekf, **shared)), options)
     if name not in ("abe-ekf", "fastslam"):
         raise ValueError(f"'{name}' is not a baseline (abe-ekf, imm, fastslam)")
-    return CONFIGS[name](**{**shared(CONFIGS[name]), **options})
+    return with_options(CONFIGS[name](**shared), options)
 
 
 def estimator_for(name: str, smoother_config: SmootherConfig | None = None) -> Estimator:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,9 +40,10 @@ from graphslam.acoustics.model import (
 from graphslam.backend.association import (
     GATE_CHI2,
     NEW_CONTACT_ID,
-    ConfirmationRule,
+    AssociationConfig,
     TentativeContacts,
 )
+from graphslam.backend.config import FixConfig, SspModelConfig, check_parts
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
     check_log,
@@ -58,7 +59,7 @@ from graphslam.baselines.common import (
 from graphslam.missionlog import MissionLog
 from graphslam.missionlog.pings import SensorFigures, ping_stream
 from graphslam.units import wrap_pi
-from graphslam.validation import check_config
+from graphslam.validation import check_config, check_flags
 
 POS, VEL, BIAS = slice(0, 3), slice(3, 6), slice(6, 8)
 N_PLATFORM = 8
@@ -70,9 +71,14 @@ class EkfConfig:
 
     Parameters
     ----------
-    eof_group, n_eof_modes, fixed_profile
-        The SSP model, as :class:`graphslam.backend.graph.SmootherConfig`
-        [None: nearest group; None: all n_casts - 1 modes; False].
+    ssp : SspModelConfig
+        The SSP model (EOF group, modes, representation error, a fixed
+        profile, the velocimeter), the part the smoother has
+        (:class:`graphslam.backend.config.SspModelConfig`).
+    fixes : FixConfig
+        NAV fixes (window, β reset), the smoother's part.
+    association : AssociationConfig
+        Association and contact confirmation, the smoother's part.
     accel_noise_mps2 : float
         White acceleration noise density of the constant-velocity model,
         horizontal (m/s² per √Hz) [0.05: follows a 1.5 deg/s turn at
@@ -85,49 +91,30 @@ class EkfConfig:
         1σ of the start velocity around the first INS sample (m/s) [0.5].
     initial_bias_sigma_mps : float
         Prior 1σ of β (m/s) [0.05].
-    fix_resets_bias : bool
-        A NAV fix resets the INS: β = 0 (σ 1e-4 m/s) after it [True].
-    fix_window_s : float
-        A fix belongs to a ping within this time (s) [1.0].
-    use_velocimeter, use_sonar : bool
-        Use those updates [True, True].
-    representation_error : bool
-        Add the EOF basis' representation error (``EOFBasis.residual_cov_m2s2``)
-        to the velocimeter's variance at the array depth and, through the
-        eigenray, to each sonar update's R, as the smoother does [True].
-    eof_walk_sigma_mps : float
-        Random walk of each coefficient (m/s per √s) [0: a constant profile].
+    use_sonar : bool
+        Use the sonar updates [True].
+    eof_walk_mps_per_sqrt_s : float
+        Random walk of each coefficient, a rate (m/s per √s) [0: a constant
+        profile]. (The smoother's ``epochs.walk_sigma_mps`` is per epoch.)
     contact_prior_sigma_m : float
         Fallback 1σ (m) of a new contact whose inversion has no usable
         Jacobian [300].
     outlier_nis : float or None
         Reject a sonar update whose NIS exceeds this [100]; None: accept all.
-    associate : bool
-        Associate detections without track ids (else skip them) [True].
-    tentative_radius_m, confirm_hits, confirm_window_pings
-        New contacts from unassociated detections, as the smoother [40, 2, 3].
     """
 
-    eof_group: str | None = None
-    n_eof_modes: int | None = None
-    fixed_profile: bool = False
+    ssp: SspModelConfig = field(default_factory=SspModelConfig)
+    fixes: FixConfig = field(default_factory=FixConfig)
+    association: AssociationConfig = field(default_factory=AssociationConfig)
     accel_noise_mps2: float = 0.05
     vertical_accel_noise_mps2: float = 0.01
     initial_position_sigma_m: float = 1000.0
     initial_velocity_sigma_mps: float = 0.5
     initial_bias_sigma_mps: float = 0.05
-    fix_resets_bias: bool = True
-    fix_window_s: float = 1.0
-    use_velocimeter: bool = True
-    representation_error: bool = True
     use_sonar: bool = True
-    eof_walk_sigma_mps: float = 0.0
+    eof_walk_mps_per_sqrt_s: float = 0.0
     contact_prior_sigma_m: float = 300.0
     outlier_nis: float | None = 100.0
-    associate: bool = True
-    tentative_radius_m: float = ConfirmationRule.radius_m
-    confirm_hits: int = ConfirmationRule.hits
-    confirm_window_pings: int = ConfirmationRule.window_pings
 
     def __post_init__(self) -> None:
         check_config(
@@ -138,14 +125,13 @@ class EkfConfig:
                 "initial_position_sigma_m",
                 "initial_velocity_sigma_mps",
                 "initial_bias_sigma_mps",
-                "fix_window_s",
                 "contact_prior_sigma_m",
                 "outlier_nis",
-                "tentative_radius_m",
             ),
-            non_negative=("eof_walk_sigma_mps",),
-            integer_min={"n_eof_modes": 1, "confirm_hits": 1, "confirm_window_pings": 1},
+            non_negative=("eof_walk_mps_per_sqrt_s",),
         )
+        check_parts(self)
+        check_flags(self, "use_sonar")
 
 
 @dataclass
@@ -201,7 +187,7 @@ def predict_state(
     accel_noise_mps2: float,
     vertical_accel_noise_mps2: float,
     bias_random_walk: float,
-    eof_walk_sigma_mps: float = 0.0,
+    eof_walk_mps_per_sqrt_s: float = 0.0,
 ) -> None:
     """Propagate a state over ``dt`` in place: x ← F x, P ← F P Fᵀ + Q.
 
@@ -225,9 +211,9 @@ def predict_state(
         P[j, j] += q2 * dt
     P[6, 6] += bias_random_walk**2 * dt
     P[7, 7] += bias_random_walk**2 * dt
-    if state.n_eof and eof_walk_sigma_mps > 0:
+    if state.n_eof and eof_walk_mps_per_sqrt_s > 0:
         idx = np.arange(N_PLATFORM, N_PLATFORM + state.n_eof)
-        P[idx, idx] += eof_walk_sigma_mps**2 * dt
+        P[idx, idx] += eof_walk_mps_per_sqrt_s**2 * dt
 
 
 class AbeModel:
@@ -241,12 +227,10 @@ class AbeModel:
         self.config = config
         self.model, self.eof_group = ssp_model(
             log,
-            eof_group=config.eof_group,
-            n_eof_modes=config.n_eof_modes,
-            fixed_profile=config.fixed_profile,
+            config.ssp,
         )
         self.noise = SensorFigures.from_log(log)
-        self.tentative = TentativeContacts(ConfirmationRule.of(config))
+        self.tentative = TentativeContacts(config.association)
         self.counts = {
             "sonar_updates": 0,
             "sonar_rejected": 0,
@@ -290,7 +274,7 @@ class AbeModel:
             accel_noise_mps2=cfg.accel_noise_mps2,
             vertical_accel_noise_mps2=cfg.vertical_accel_noise_mps2,
             bias_random_walk=self.noise.bias_random_walk_mps_per_sqrt_s,
-            eof_walk_sigma_mps=cfg.eof_walk_sigma_mps,
+            eof_walk_mps_per_sqrt_s=cfg.eof_walk_mps_per_sqrt_s,
         )
 
     def representation_var(self, depth_m: float) -> float:
@@ -301,7 +285,7 @@ class AbeModel:
         without this term the velocimeter, through dc/dz, would pull the
         depth by metres and make the coefficients overconfident.
         """
-        if not self.config.representation_error or not self.model.n_coefficients:
+        if not self.config.ssp.representation_error or not self.model.n_coefficients:
             return 0.0
         b = self.model.basis
         return float(np.interp(depth_m, b.depth_m, b.residual_sigma_mps)) ** 2
@@ -345,7 +329,7 @@ class AbeModel:
             H[0, 2] = 1.0
             nu = np.array([ping.depth_m - state.x[2]])
             ll += self._update(state, nu, H, np.array([[self.noise.sigma_depth_m**2]]))[1]
-        if cfg.use_velocimeter and state.n_eof and math.isfinite(ping.speed_mps):
+        if cfg.ssp.use_velocimeter and state.n_eof and math.isfinite(ping.speed_mps):
             err, h_x, h_a = velocimeter_error(
                 ping.speed_mps, self.model, state.x[POS], state.coefficients()
             )
@@ -362,7 +346,7 @@ class AbeModel:
             nu = fix.position_m - H @ state.x
             ll += self._update(state, nu, H, np.eye(2) * fix.sigma_m**2)[1]
             self.counts["nav_fixes_applied"] += int(record)
-        if ping.fixes and cfg.fix_resets_bias:
+        if ping.fixes and cfg.fixes.resets_bias:
                 H = np.zeros((2, n))
                 H[0, 6] = H[1, 7] = 1.0
                 self._update(state, -state.x[BIAS], H, np.eye(2) * 1e-8)
@@ -388,7 +372,7 @@ class AbeModel:
     def sonar_cov(self, state: FilterState, contact_m, arrival) -> np.ndarray:
         """R of a detection: sonar σ, heading σ on the bearing, and the EOF representation error."""
         R = measurement_cov(arrival, self.noise.sigma_heading_rad)
-        if self.config.representation_error and state.n_eof:
+        if self.config.ssp.representation_error and state.n_eof:
             extra = representation_covariance(
                 arrival, self.model, state.x[POS], contact_m, state.coefficients()
             )
@@ -479,7 +463,7 @@ class AbeModel:
         R0 = measurement_cov(arrival, self.noise.sigma_heading_rad)
         extra = (
             representation_cov(self.model, pred.d_speed)
-            if self.config.representation_error and state.n_eof
+            if self.config.ssp.representation_error and state.n_eof
             else np.zeros((len(ids), 3, 3))
         )
         best, best_d2 = None, GATE_CHI2
@@ -553,7 +537,7 @@ class AbeEkf:
         out = _Recorder(K)
         t_start = time.perf_counter()
         state, t_prev = None, 0.0
-        for ping in ping_stream(log, fix_window_s=cfg.fix_window_s):
+        for ping in ping_stream(log, fix_window_s=cfg.fixes.window_s):
             t0 = time.perf_counter()
             if state is None:
                 state = abe.initial_state(ping)
@@ -581,7 +565,7 @@ def process_detection(abe: AbeModel, states: list, arrival, did: int, k: int) ->
     lead = states[0]
     lls = [0.0] * len(states)
     if did < 0:
-        if not abe.config.associate:
+        if not abe.config.association.enabled:
             abe.counts["skipped_unlabelled_detections"] += 1
             return lls
         cid = abe.associate(lead, arrival)

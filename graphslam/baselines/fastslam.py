@@ -49,12 +49,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from graphslam.acoustics.measurement import predict_fls
-from graphslam.backend.association import GATE_CHI2, NEW_CONTACT_ID, ConfirmationRule
+from graphslam.backend.association import GATE_CHI2, NEW_CONTACT_ID, AssociationConfig
+from graphslam.backend.config import FixConfig, SspModelConfig, check_parts
 from graphslam.backend.estimate import Estimate
 from graphslam.baselines.common import (
     LOG_2PI,
@@ -90,17 +91,19 @@ class FastSlamConfig:
         conditioned on the ping's detections) ["fastslam1"].
     resample_threshold : float
         Resample when ESS < this fraction of N [0.5].
-    eof_group, n_eof_modes, fixed_profile
-        The SSP model, as the smoother's [None, None: all modes, False].
+    ssp : SspModelConfig
+        The SSP model, the smoother's part (the representation error enters
+        the velocimeter's and every contact update's noise).
+    fixes : FixConfig
+        NAV fixes (window, β reset), the smoother's part.
+    association : AssociationConfig
+        Association and contact confirmation, the smoother's part: a
+        contact started from a detection without track id is kept only if
+        it has ``association.hits`` hits within ``association.window_pings``
+        pings (its ``radius_m`` is the EKF's and the smoother's tentative
+        radius; FastSLAM starts contacts per particle, see below).
     initial_bias_sigma_mps : float
         Prior 1σ of β (m/s) [0.05].
-    fix_resets_bias : bool
-        A NAV fix resets β to 0 [True].
-    fix_window_s : float
-        A fix belongs to a ping within this time (s) [1.0].
-    use_velocimeter, representation_error : bool
-        As the EKF's: the velocimeter, and the EOF representation error in
-        the velocimeter's and every contact update's noise [True, True].
     association_radius_m : float
         Only contacts within this horizontal distance (m) of a detection's
         inversion are tried for association (a cheap pre-gate before the
@@ -111,10 +114,6 @@ class FastSlamConfig:
         the particle; otherwise it counts as an unexplained return (weight at
         the gate boundary, no update) [20]. Without it a particle whose β is
         off starts duplicates of the contacts it sees.
-    confirm_hits, confirm_window_pings : int
-        A contact started from a detection without track id is kept only if
-        it has ``confirm_hits`` hits within ``confirm_window_pings`` pings [3, 3: the
-        shared :class:`~graphslam.backend.association.ConfirmationRule`].
     outlier_nis : float
         A contact update with a larger NIS is skipped (its weight is the
         gate-boundary value) [100].
@@ -124,18 +123,12 @@ class FastSlamConfig:
     seed: int = 0
     proposal: str = "fastslam1"
     resample_threshold: float = 0.5
-    eof_group: str | None = None
-    n_eof_modes: int | None = None
-    fixed_profile: bool = False
+    ssp: SspModelConfig = field(default_factory=SspModelConfig)
+    fixes: FixConfig = field(default_factory=FixConfig)
+    association: AssociationConfig = field(default_factory=AssociationConfig)
     initial_bias_sigma_mps: float = 0.05
-    fix_resets_bias: bool = True
-    fix_window_s: float = 1.0
-    use_velocimeter: bool = True
-    representation_error: bool = True
     association_radius_m: float = 100.0
     new_contact_separation_m: float = 20.0
-    confirm_hits: int = ConfirmationRule.hits
-    confirm_window_pings: int = ConfirmationRule.window_pings
     outlier_nis: float = 100.0
 
     def __post_init__(self) -> None:
@@ -143,7 +136,6 @@ class FastSlamConfig:
             self,
             positive=(
                 "initial_bias_sigma_mps",
-                "fix_window_s",
                 "association_radius_m",
                 "new_contact_separation_m",
                 "outlier_nis",
@@ -151,12 +143,10 @@ class FastSlamConfig:
             probability=("resample_threshold",),
             integer_min={
                 "n_particles": 1,
-                "n_eof_modes": 1,
-                "confirm_hits": 1,
-                "confirm_window_pings": 1,
                 "seed": 0,
             },
         )
+        check_parts(self)
         if self.proposal not in PROPOSALS:
             raise ValueError(
                 f"FastSlamConfig.proposal = {self.proposal!r}; expected one of {PROPOSALS}"
@@ -335,7 +325,7 @@ class FastSlam:
             + self._noise.sigma_depth_m**2 * np.einsum("mi,mj->mij", hz, hz)
             + ha @ self._a_cov @ np.swapaxes(ha, 1, 2)
         )
-        if self.config.representation_error and self._model.n_coefficients:
+        if self.config.ssp.representation_error and self._model.n_coefficients:
             Rm = Rm + representation_cov(self._model, pred.d_speed)
         return nu, pred.d_contact, pred.d_sonar[:, :, :2], Rm, ok
 
@@ -357,9 +347,7 @@ class FastSlam:
         rng = np.random.default_rng(cfg.seed)
         model, group = ssp_model(
             log,
-            eof_group=cfg.eof_group,
-            n_eof_modes=cfg.n_eof_modes,
-            fixed_profile=cfg.fixed_profile,
+            cfg.ssp,
         )
         self._model = model
         noise = self._noise = SensorFigures.from_log(log)
@@ -394,7 +382,7 @@ class FastSlam:
         }
         gate_ll = -0.5 * GATE_CHI2  # the new-contact hypothesis sits at the gate
         t_start = time.perf_counter()
-        for ping in ping_stream(log, fix_window_s=cfg.fix_window_s):
+        for ping in ping_stream(log, fix_window_s=cfg.fixes.window_s):
             t0 = time.perf_counter()
             k = ping.index
             depth = ping.depth_m if math.isfinite(ping.depth_m) else 0.0
@@ -406,7 +394,7 @@ class FastSlam:
                 s0 = float(log.navfix.sigma_m[0])
                 parts.xy = np.array([e0, n0]) + s0 * rng.standard_normal((n, 2))
                 parts.bias = cfg.initial_bias_sigma_mps * rng.standard_normal((n, 2))
-                if any(f.row == 0 for f in ping.fixes) and cfg.fix_resets_bias:
+                if any(f.row == 0 for f in ping.fixes) and cfg.fixes.resets_bias:
                     parts.bias[:] = 0.0
             else:
                 dt = ping.dt_s
@@ -419,12 +407,12 @@ class FastSlam:
                     dt
                 ) * rng.standard_normal((n, 2))
             # -- shared SSP: velocimeter ------------------------------------------
-            if cfg.use_velocimeter and k_eof and math.isfinite(ping.speed_mps):
+            if cfg.ssp.use_velocimeter and k_eof and math.isfinite(ping.speed_mps):
                 ssp = model.profile(a)
                 z = float(np.clip(depth, ssp.top_m, ssp.bottom_m))
                 h = (ssp.interpolation_weights([z]) @ model.speed_jacobian()).reshape(1, k_eof)
                 r = noise.sigma_speed_mps**2 + (float(ssp.gradient(z)) * noise.sigma_depth_m) ** 2
-                if cfg.representation_error:
+                if cfg.ssp.representation_error:
                     r += (
                         float(np.interp(z, model.basis.depth_m, model.basis.residual_sigma_mps))
                         ** 2
@@ -558,7 +546,7 @@ class FastSlam:
                 # The fix carried to the ping by the INS: xy + β lead = fix + offset.
                 d = parts.xy + parts.bias * fix.lead_s - fix.position_m
                 parts.log_w += -0.5 * np.sum(d * d, axis=1) / fix.sigma_m**2
-            if fixes and cfg.fix_resets_bias:
+            if fixes and cfg.fixes.resets_bias:
                 parts.bias[:] = 0.0
             # -- prune unconfirmed contacts started from unlabelled detections -------
             if parts.active.size:
@@ -566,8 +554,8 @@ class FastSlam:
                 stale = (
                     unl
                     & parts.active
-                    & (parts.hits < cfg.confirm_hits)
-                    & (k - parts.first >= cfg.confirm_window_pings)
+                    & (parts.hits < cfg.association.hits)
+                    & (k - parts.first >= cfg.association.window_pings)
                 )
                 counts["contacts_pruned"] += int(stale.sum())
                 parts.active &= ~stale
@@ -724,7 +712,7 @@ class FastSlam:
         ids, means, covs = [], [], []
         unl = np.array(unlabelled_slot, dtype=bool)
         for j, label in enumerate(slot_label):
-            held = parts.active[:, j] & (~unl[j] | (parts.hits[:, j] >= cfg.confirm_hits))
+            held = parts.active[:, j] & (~unl[j] | (parts.hits[:, j] >= cfg.association.hits))
             wj = w * held
             if wj.sum() < 0.5:
                 continue

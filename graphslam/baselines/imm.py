@@ -189,7 +189,7 @@ class Imm:
         t_start = time.perf_counter()
         states: list[FilterState] | None = None
         t_prev = 0.0
-        for ping in ping_stream(log, fix_window_s=cfg.ekf.fix_window_s):
+        for ping in ping_stream(log, fix_window_s=cfg.ekf.fixes.window_s):
             t0 = time.perf_counter()
             ll = np.zeros(m)
             if states is None:

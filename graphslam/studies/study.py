@@ -241,19 +241,23 @@ def scenario_with_overrides(name: str, overrides: Mapping | None = None, *, base
 
 
 def _method_options(where: str, table) -> tuple[tuple[str, object], ...]:
+    """A method's options as sorted (name, value) pairs, checked by SmootherConfig.
+
+    Names as :meth:`SmootherConfig.with_options` takes them: top-level
+    fields, ``"part.field"``, a nested table per part, or the flat names of
+    earlier versions; nested tables are flattened to ``"part.field"``.
+    """
     if not isinstance(table, Mapping):
-        raise ValueError(f"{where}: must be a table of SmootherConfig fields, got {table!r}")
-    fields = {f.name: f for f in dataclasses.fields(SmootherConfig)}
+        raise ValueError(f"{where}: must be a table of SmootherConfig options, got {table!r}")
     out = []
     for key, value in table.items():
-        if key not in fields:
-            raise ValueError(
-                f"{where}: unknown key '{key}' (SmootherConfig fields: {', '.join(fields)})"
-            )
-        out.append((key, tuple(value) if isinstance(value, list) else value))
-    options = dict(out)
+        if isinstance(value, Mapping):
+            out.extend((f"{key}.{k}", v) for k, v in value.items())
+        else:
+            out.append((key, value))
+    out = [(k, tuple(v) if isinstance(v, list) else v) for k, v in out]
     try:
-        dataclasses.replace(SmootherConfig(), **options)
+        SmootherConfig().with_options(dict(out))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{where}: {exc}") from exc
     return tuple(sorted(out))
@@ -546,7 +550,7 @@ def execute_record(record: RunRecord) -> xr.Dataset:
     }
     scenario = parse_scenario(record.scenario_toml, source=f"{record.scenario}.toml")
     log = scenario.simulate(seed=record.seed)
-    config = dataclasses.replace(SmootherConfig(), **dict(record.method_options))
+    config = SmootherConfig().with_options(dict(record.method_options))
     try:
         est = METHODS[record.method](log, config, None)
         chart = record.chart and len(log.fan) > 0 and bool(np.isfinite(est.ssp_speed_mps).all())

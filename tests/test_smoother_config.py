@@ -1,0 +1,119 @@
+"""Configs made of small parts that check themselves, set by name the same way everywhere."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from graphslam.backend.association import AssociationConfig
+from graphslam.backend.config import (
+    FLAT_NAMES,
+    PARTS,
+    BatchConfig,
+    EpochConfig,
+    FixConfig,
+    Isam2Config,
+    SeabedConfig,
+    SmootherConfig,
+    SspModelConfig,
+    with_options,
+)
+from graphslam.baselines.ekf import EkfConfig
+from graphslam.baselines.fastslam import FastSlamConfig
+
+BAD = [
+    (SspModelConfig, "n_eof_modes", 0),
+    (SspModelConfig, "representation_error", "yes"),
+    (FixConfig, "window_s", -1.0),
+    (FixConfig, "resets_bias", 1),
+    (AssociationConfig, "hits", 0),
+    (AssociationConfig, "radius_m", float("nan")),
+    (EpochConfig, "every_pings", 0),
+    (EpochConfig, "walk_sigma_mps", 0.0),
+    (Isam2Config, "factorization", "bogus"),
+    (Isam2Config, "optimizer", "newton"),
+    (Isam2Config, "relinearize_threshold", (("x", 1.0),)),
+    (BatchConfig, "iterations", 0),
+    (SeabedConfig, "roughness_m", -2.0),
+    (SeabedConfig, "returns_per_ping", 2),
+    (SmootherConfig, "huber_k", -1.0),
+    (SmootherConfig, "contact_init_delay_pings", -1),
+    (SmootherConfig, "seabed", True),
+]
+
+
+@pytest.mark.parametrize(
+    ("config_type", "name", "value"), BAD, ids=[f"{t.__name__}.{n}" for t, n, _ in BAD]
+)
+def test_every_part_refuses_a_bad_value_naming_it(config_type, name, value):
+    with pytest.raises(ValueError, match=rf"{config_type.__name__}\.{name} = "):
+        config_type(**{name: value})
+
+
+def test_options_by_flat_dotted_nested_or_part_name():
+    base = SmootherConfig()
+    cfg = base.with_options(
+        {"isam2.factorization": "CHOLESKY", "seabed": {"roughness_m": 6.0}},
+        fix_window_s=2.5,
+        confirm_hits=4,
+        huber_k=None,
+        epochs=EpochConfig(every_pings=100),
+    )
+    assert cfg.isam2.factorization == "CHOLESKY"
+    assert cfg.seabed.roughness_m == 6.0
+    assert cfg.seabed.enabled is True  # the rest of the part kept
+    assert cfg.fixes.window_s == 2.5
+    assert cfg.association.hits == 4
+    assert cfg.huber_k is None
+    assert cfg.epochs.every_pings == 100
+    assert base.seabed.roughness_m == 10.0  # frozen: a copy
+    assert base.with_options(seabed=False).seabed.enabled is False  # the old flag
+
+
+def test_every_flat_name_reaches_its_part():
+    for flat, (part, name) in FLAT_NAMES.items():
+        default = getattr(getattr(SmootherConfig(), part), name)
+        assert getattr(getattr(SmootherConfig().with_options({flat: default}), part), name) == (
+            default
+        ), flat
+    assert set(part for part, _ in FLAT_NAMES.values()) <= set(PARTS)
+
+
+def test_flat_round_trip():
+    cfg = SmootherConfig().with_options(seabed_roughness_m=7.0, n_eof_modes=2, fixed_lag_s=30.0)
+    assert SmootherConfig().with_options(cfg.flat()) == cfg
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"bogus": 1}, "has no option 'bogus'"),
+        ({"seabed.bogus": 1}, "has no option 'seabed.bogus'"),
+        ({"seabed": {"bogus": 1}}, "option 'seabed.bogus' is unknown"),
+        ({"confirm_hits": 0}, r"AssociationConfig\.hits = 0"),
+        ({"factorization": "bogus"}, r"Isam2Config\.factorization = 'bogus'"),
+    ],
+)
+def test_bad_options_name_what_is_wrong(options, message):
+    with pytest.raises(ValueError, match=message):
+        SmootherConfig().with_options(options)
+
+
+def test_the_issue_example_no_longer_constructs():
+    with pytest.raises((TypeError, ValueError)):
+        SmootherConfig(factorization="bogus", confirm_hits=0, huber_k=-1)
+    with pytest.raises(ValueError, match="huber_k"):
+        SmootherConfig(huber_k=-1)
+
+
+def test_the_filters_hold_the_same_parts():
+    shared = {"ssp", "fixes", "association"}
+    for config_type in (EkfConfig, FastSlamConfig):
+        names = {f.name for f in dataclasses.fields(config_type)}
+        assert shared <= names, config_type
+        cfg = with_options(config_type(), n_eof_modes=2, confirm_hits=5, fix_window_s=3.0)
+        assert (cfg.ssp.n_eof_modes, cfg.association.hits, cfg.fixes.window_s) == (2, 5, 3.0)
+    # A smoother-only part is not an option of a filter.
+    with pytest.raises(ValueError, match="has no option 'seabed_roughness_m'"):
+        with_options(EkfConfig(), seabed_roughness_m=6.0)
