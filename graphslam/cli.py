@@ -342,8 +342,8 @@ def _cmd_world_figures(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from graphslam.plots.world import plot_seabed, plot_transit_profiles, plot_transit_section
     from graphslam.scenarios.blake_plateau import BlakePlateauWorld
-    from graphslam.scenarios.figures import plot_seabed, plot_transit_profiles, plot_transit_section
     from graphslam.scenarios.transit import SabTransitWorld
 
     out = Path(args.out)

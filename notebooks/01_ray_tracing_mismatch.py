@@ -29,7 +29,7 @@ import numpy as np
 
 from graphslam.acoustics import SoundSpeedProfile, eigenrays
 from graphslam.plots.rays import plot_mismatch, plot_rays
-from graphslam.scenarios.figures import plot_transit_profiles, plot_transit_section
+from graphslam.plots.world import plot_transit_profiles, plot_transit_section
 from graphslam.scenarios.transit import SabTransitWorld
 from graphslam.studies.mismatch import MismatchConfig, run_mismatch
 

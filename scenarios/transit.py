@@ -11,7 +11,7 @@ that carry their own, independent perturbations (so they are never the
 truth). All randomness is drawn in :meth:`SabTransitWorld.build`; every
 query afterwards is deterministic. Trajectories, sensors and the mission
 log are left to :mod:`graphslam.scenarios.trajectory`, :mod:`graphslam.scenarios.sensors` and
-:mod:`graphslam.scenarios.simulate`, figures to :mod:`graphslam.scenarios.figures`.
+:mod:`graphslam.scenarios.simulate`, figures to :mod:`graphslam.plots.world`.
 
 Frame and mapping
 -----------------

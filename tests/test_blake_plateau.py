@@ -11,8 +11,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import eigenrays
+from graphslam.plots.world import plot_seabed
 from graphslam.scenarios.blake_plateau import GROUP, BlakePlateauWorld
-from graphslam.scenarios.figures import plot_seabed
 from graphslam.scenarios.grids import AsciiGrid, read_ascii_grid
 
 DATA = Path(__file__).resolve().parents[1] / "scenarios" / "data"

@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from graphslam.acoustics import eigenrays
-from graphslam.scenarios.figures import plot_transit_profiles, plot_transit_section
+from graphslam.plots.world import plot_transit_profiles, plot_transit_section
 from graphslam.scenarios.transit import (
     REGION_NAMES,
     SabTransitConfig,

@@ -9,7 +9,7 @@ colour maps come from ``cmocean`` when it is installed (``thermal`` for
 sound speed, ``deep`` for depth), else from matplotlib (``plasma``,
 ``viridis_r``). Each function draws on the axes it is given or on a new
 figure and returns the axes; saving, showing and the backend are left to
-the caller. Estimation results are drawn elsewhere (:mod:`graphslam.plots`).
+the caller. Estimation results are drawn by the other modules of :mod:`graphslam.plots`.
 """
 
 from __future__ import annotations
