@@ -32,8 +32,8 @@ import numpy as np
 from graphslam.backend.graph import SmootherConfig
 from graphslam.backend.metrics import metrics, truth_estimate
 from graphslam.plots.estimate import plot_track
+from graphslam.scenarios.config import scenario_with_overrides
 from graphslam.studies.run import METHODS
-from graphslam.studies.study import scenario_with_overrides
 
 # %% tags=["parameters"]
 SIZE = os.environ.get("GRAPHSLAM_NOTEBOOK_SIZE", "small")  # "small" (CI) or "full"

@@ -31,8 +31,8 @@ import numpy as np
 
 from graphslam.backend.graph import SmootherConfig, build_ssp_model
 from graphslam.backend.metrics import metrics
+from graphslam.scenarios.config import scenario_with_overrides
 from graphslam.studies.run import METHODS
-from graphslam.studies.study import scenario_with_overrides
 
 # %% tags=["parameters"]
 SIZE = os.environ.get("GRAPHSLAM_NOTEBOOK_SIZE", "small")  # "small" (CI) or "full"

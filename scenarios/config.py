@@ -34,6 +34,7 @@ from graphslam.scenarios.blake_plateau import BlakePlateauConfig, BlakePlateauWo
 from graphslam.scenarios.simulate import simulate_mission
 from graphslam.scenarios.transit import SabTransitConfig, SabTransitWorld
 from graphslam.scenarios.world import UniformWorld, World
+from graphslam.toml_io import toml_dumps
 from graphslam.units import NAUTICAL_MILE_M
 
 PRESET_DIR = Path(__file__).with_name("presets")
@@ -336,3 +337,68 @@ def load_scenario(name_or_path) -> Scenario:
             f"{exc.start}); TOML files must be UTF-8"
         ) from None
     return parse_scenario(text, source=str(path.name if path.parent == PRESET_DIR else path))
+
+
+# ---------------------------------------------------------------------------
+# scenarios with some keys replaced (studies, notebooks)
+# ---------------------------------------------------------------------------
+
+
+def merge_tables(base: dict, override: Mapping, where: str) -> dict:
+    """``base`` with the keys of ``override`` replaced, table by table."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping):
+            current = out.get(key, {})
+            if not isinstance(current, Mapping):
+                raise ValueError(f"{where}: '{key}' is a value in the scenario, not a table")
+            out[key] = merge_tables(dict(current), value, f"{where}.{key}")
+        else:
+            out[key] = value
+    return out
+
+
+def scenario_text(name: str, override: Mapping, base_dir: Path, where: str) -> tuple[str, str]:
+    """(label, TOML text with overrides) of a preset name or a scenario file."""
+    path = Path(name)
+    if not path.is_absolute():
+        path = base_dir / path
+    if not (path.suffix == ".toml" and path.exists()):
+        path = PRESET_DIR / f"{name}.toml"
+        if not path.exists():
+            try:
+                load_scenario(name)  # its message lists the presets
+            except ValueError as exc:
+                raise ValueError(f"{where}: {exc}") from exc
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"{where}: cannot read scenario '{name}' ({path}): {exc}") from exc
+    return path.stem, toml_dumps(merge_tables(doc, override, where))
+
+
+def scenario_with_overrides(name: str, overrides: Mapping | None = None, *, base_dir=None):
+    """A preset or scenario file with some keys replaced, validated like any scenario file.
+
+    Parameters
+    ----------
+    name : str
+        Preset name or path of a scenario TOML file (relative to ``base_dir``,
+        default the working directory).
+    overrides : mapping, optional
+        Tables of keys merged into the file, e.g.
+        ``{"trajectory": {"duration_s": 9.0}}``.
+
+    Returns
+    -------
+    Scenario
+
+    Examples
+    --------
+    >>> sc = scenario_with_overrides("seed-4.1-nav-correction", {"trajectory": {"duration_s": 9.0}})
+    >>> sc.trajectory_options["duration_s"]
+    9.0
+    """
+    base = Path(base_dir) if base_dir is not None else Path.cwd()
+    label, text = scenario_text(name, overrides or {}, base, f"scenario '{name}'")
+    return parse_scenario(text, source=f"{label}.toml with overrides")

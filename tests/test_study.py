@@ -26,8 +26,8 @@ from graphslam.studies.study import (
     run_study,
     study_records,
     summary_table,
-    toml_dumps,
 )
+from graphslam.toml_io import toml_dumps
 
 TINY = """
 [study]

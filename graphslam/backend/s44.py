@@ -25,6 +25,7 @@ Examples
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -242,4 +243,40 @@ def order_met(
             meets = open_ & (v95 <= o.tvu_m(depth)) & (h95 <= o.thu_m(depth))
         out[meets] = o.name
         open_ &= ~meets
+    return out
+
+
+#: Fraction of soundings whose error must lie within an order's limits (S-44: 95 %).
+CONFIDENCE = 0.95
+
+
+def orders_met_by_errors(scores, orders: tuple[str, ...] = DEFAULT_ORDERS) -> dict:
+    """Which orders a chart's soundings actually meet, from their errors against truth.
+
+    ``scores`` holds, per order, the fraction of soundings whose vertical
+    and horizontal errors lie within its TVU and THU
+    (``chart_fraction_within_tvu_<order>``, ``chart_fraction_within_thu_<order>``,
+    as :func:`graphslam.backend.chart.chart_error_summary` reports them). An
+    order is met when both fractions reach :data:`CONFIDENCE`. Returns
+    ``s44_met_<order>`` (1.0, 0.0, or NaN without the fractions) and
+    ``s44_order_met``, the strictest order met (or ``"none"``).
+
+    >>> f = "chart_fraction_within_"
+    >>> orders_met_by_errors({f + "tvu_2": 0.97, f + "thu_2": 1.0, f + "tvu_1a": 0.9,
+    ...                       f + "thu_1a": 1.0})
+    {'s44_met_2': 1.0, 's44_met_1a': 0.0, 's44_met_special': nan, 's44_order_met': '2'}
+    """
+    out: dict = {}
+    strictest = NOT_MET
+    for order in reversed(orders):
+        tvu = scores.get(f"chart_fraction_within_tvu_{order}", math.nan)
+        thu = scores.get(f"chart_fraction_within_thu_{order}", math.nan)
+        if not (math.isfinite(tvu) and math.isfinite(thu)):
+            out[f"s44_met_{order}"] = math.nan
+            continue
+        met = tvu >= CONFIDENCE and thu >= CONFIDENCE
+        out[f"s44_met_{order}"] = float(met)
+        if met:
+            strictest = order
+    out["s44_order_met"] = strictest
     return out

@@ -35,7 +35,6 @@ import json
 import logging
 import math
 import os
-import re
 import time
 import tomllib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -47,6 +46,7 @@ import xarray as xr
 
 from graphslam.backend import s44
 from graphslam.backend.graph import SmootherConfig
+from graphslam.scenarios.config import scenario_text
 
 logger = logging.getLogger(__name__)
 
@@ -67,8 +67,6 @@ TIME_VARIABLES = (
     "position_depth_error_m",
     "position_sigma_m",
 )
-#: Fraction of soundings whose error must lie within an order's limits (S-44: 95 %).
-S44_CONFIDENCE = 0.95
 
 
 # ---------------------------------------------------------------------------
@@ -117,127 +115,6 @@ class StudyConfig:
 
 _STUDY_KEYS = ("name", "description", "methods", "scenarios", "n_seeds", "root_seed", "chart")
 _TABLES = ("study", "method_options", "scenario_overrides")
-
-
-def _toml_value(value, where: str) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        # JSON string escapes are valid TOML basic-string escapes.
-        return json.dumps(value, ensure_ascii=False)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v, where) for v in value) + "]"
-    raise ValueError(f"{where}: cannot write {value!r} back as a TOML value")
-
-
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
-
-
-def _toml_key(key: str) -> str:
-    return key if _BARE_KEY.fullmatch(key) else json.dumps(key, ensure_ascii=False)
-
-
-def toml_dumps(doc: Mapping) -> str:
-    """Write nested tables of scalars and arrays as TOML (what scenario files hold).
-
-    ``tomllib.loads(toml_dumps(doc)) == doc`` for such documents (no arrays
-    of tables, no dates).
-
-    >>> print(toml_dumps({"a": {"b": 1, "c": {"d": [1.5, "x"]}}}))
-    [a]
-    b = 1
-    <BLANKLINE>
-    [a.c]
-    d = [1.5, "x"]
-    <BLANKLINE>
-    """
-    out: list[str] = []
-
-    def table(prefix: tuple[str, ...], body: Mapping) -> None:
-        scalars = {k: v for k, v in body.items() if not isinstance(v, Mapping)}
-        if prefix and (scalars or not body):
-            out.append("[" + ".".join(_toml_key(p) for p in prefix) + "]")
-        for key, value in scalars.items():
-            out.append(f"{_toml_key(key)} = {_toml_value(value, '.'.join(prefix) or 'top level')}")
-        if prefix and (scalars or not body):
-            out.append("")
-        for key, value in body.items():
-            if isinstance(value, Mapping):
-                table((*prefix, key), value)
-
-    table((), doc)
-    return "\n".join(out) + ("\n" if out and out[-1] != "" else "")
-
-
-def _merge(base: dict, override: Mapping, where: str) -> dict:
-    out = dict(base)
-    for key, value in override.items():
-        if isinstance(value, Mapping):
-            current = out.get(key, {})
-            if not isinstance(current, Mapping):
-                raise ValueError(f"{where}: '{key}' is a value in the scenario, not a table")
-            out[key] = _merge(dict(current), value, f"{where}.{key}")
-        else:
-            out[key] = value
-    return out
-
-
-def _scenario_text(name: str, override: Mapping, base_dir: Path, where: str) -> tuple[str, str]:
-    """(label, TOML text with overrides) of a preset name or a scenario file."""
-    from graphslam.scenarios.config import PRESET_DIR, load_scenario
-
-    path = Path(name)
-    if not path.is_absolute():
-        path = base_dir / path
-    if not (path.suffix == ".toml" and path.exists()):
-        path = PRESET_DIR / f"{name}.toml"
-        if not path.exists():
-            try:
-                load_scenario(name)  # its message lists the presets
-            except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from exc
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"{where}: cannot read scenario '{name}' ({path}): {exc}") from exc
-    return path.stem, toml_dumps(_merge(doc, override, where))
-
-
-def scenario_with_overrides(name: str, overrides: Mapping | None = None, *, base_dir=None):
-    """A preset or scenario file with some keys replaced, validated like any scenario file.
-
-    Parameters
-    ----------
-    name : str
-        Preset name or path of a scenario TOML file (relative to ``base_dir``,
-        default the working directory).
-    overrides : mapping, optional
-        Tables of keys merged into the file, e.g.
-        ``{"trajectory": {"duration_s": 9.0}}``.
-
-    Returns
-    -------
-    scenarios.config.Scenario
-
-    Examples
-    --------
-    >>> sc = scenario_with_overrides("seed-4.1-nav-correction", {"trajectory": {"duration_s": 9.0}})
-    >>> sc.trajectory_options["duration_s"]
-    9.0
-    """
-    from graphslam.scenarios.config import parse_scenario
-
-    base = Path(base_dir) if base_dir is not None else Path.cwd()
-    label, text = _scenario_text(name, overrides or {}, base, f"scenario '{name}'")
-    return parse_scenario(text, source=f"{label}.toml with overrides")
 
 
 def _method_options(where: str, table) -> tuple[tuple[str, object], ...]:
@@ -382,15 +259,15 @@ def parse_study(text: str, *, source: str = "<string>", base_dir=None) -> StudyC
         override = overrides.get(name, {})
         if not isinstance(override, Mapping):
             raise ValueError(f"{w} must be a table of scenario tables")
-        label, scenario_text = _scenario_text(name, override, base, f"{source}: [study] scenarios")
+        label, text = scenario_text(name, override, base, f"{source}: [study] scenarios")
         try:
-            parse_scenario(scenario_text, source=f"{label}.toml with {source} overrides")
+            parse_scenario(text, source=f"{label}.toml with {source} overrides")
         except ValueError as exc:
             raise ValueError(f"{w}: {exc}") from exc
         if label in labels:
             raise ValueError(f"{where} key 'scenarios': two scenarios are named '{label}'")
         labels.append(label)
-        texts.append(scenario_text)
+        texts.append(text)
     return StudyConfig(
         name=head.get("name", Path(source).stem),
         description=head.get("description", ""),
@@ -497,24 +374,6 @@ def study_records(config: StudyConfig) -> list[RunRecord]:
 # ---------------------------------------------------------------------------
 
 
-def _s44_met(scores: Mapping) -> dict:
-    """Per order, 1 if ≥ 95 % of the soundings lie within both its TVU and THU; the strictest."""
-    out: dict = {}
-    strictest = s44.NOT_MET
-    for order in reversed(s44.DEFAULT_ORDERS):
-        tvu = scores.get(f"chart_fraction_within_tvu_{order}", math.nan)
-        thu = scores.get(f"chart_fraction_within_thu_{order}", math.nan)
-        if not (math.isfinite(tvu) and math.isfinite(thu)):
-            out[f"s44_met_{order}"] = math.nan
-            continue
-        met = tvu >= S44_CONFIDENCE and thu >= S44_CONFIDENCE
-        out[f"s44_met_{order}"] = float(met)
-        if met:
-            strictest = order
-    out["s44_order_met"] = strictest
-    return out
-
-
 def execute_record(record: RunRecord) -> xr.Dataset:
     """Simulate, estimate and score one record; everything is rebuilt from the record.
 
@@ -566,7 +425,7 @@ def execute_record(record: RunRecord) -> xr.Dataset:
                           attrs=attrs)
     k = max(int(scores["n_pings"]), 1)
     scores["run_time_per_ping_s"] = scores["run_time_s"] / k
-    scores.update(_s44_met(scores))
+    scores.update(s44.orders_met_by_errors(scores))
 
     err = est.position_m - truth_estimate(log).position_m
     cov = np.asarray(est.position_cov_m2, dtype=float)
