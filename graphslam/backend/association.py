@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.units import wrap_pi
 from graphslam.validation import check_config, check_flags
 
 # chi2(3) 99 % quantile: the innovation gate of every estimator.
@@ -37,6 +39,70 @@ GATE_PROBABILITY = 0.99
 GATE_CHI2 = float(chi2.ppf(GATE_PROBABILITY, 3))
 # Ids of contacts started by association (the sonar's own ids lie below).
 NEW_CONTACT_ID = 1_000_000
+
+
+def predict_known(ssp, sonar_m, arrival, contacts_m):
+    """The arrival predicted from each known contact, on the arrival's branch.
+
+    Parameters
+    ----------
+    ssp : SoundSpeedProfile
+        The estimator's current profile.
+    sonar_m : array_like, shape (3,)
+        Sonar position (east, north, depth).
+    arrival : FlsArrival
+        The detection (its elevation and time pick the eigenray branch).
+    contacts_m : ndarray, shape (n, 3)
+        Known contacts' estimates.
+
+    Returns
+    -------
+    prediction : FlsPrediction
+        :func:`graphslam.acoustics.measurement.predict_fls` (its Jacobians
+        give each estimator its innovation covariance).
+    innovation : ndarray, shape (n, 3)
+        Measured minus predicted (τ, θ, φ), the bearing wrapped; NaN rows
+        where the contact has no eigenray.
+    """
+    pos = np.asarray(contacts_m, dtype=float).reshape(-1, 3)
+    sonar = np.asarray(sonar_m, dtype=float)
+    n = len(pos)
+    pred = predict_fls(
+        ssp,
+        sonar_east_m=float(sonar[0]),
+        sonar_north_m=float(sonar[1]),
+        sonar_depth_m=float(np.clip(sonar[2], ssp.top_m, ssp.bottom_m)),
+        heading_rad=arrival.heading_rad,
+        contact_east_m=pos[:, 0],
+        contact_north_m=pos[:, 1],
+        contact_depth_m=np.clip(pos[:, 2], ssp.top_m, ssp.bottom_m),
+        elevation_hint_rad=np.full(n, arrival.elevation_rad),
+        two_way_time_hint_s=np.full(n, arrival.two_way_time_s),
+        hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
+        # Not above the sonar (as in acoustic_error): a contact estimate may be.
+        bottom_depth_m=float(np.clip(max(pos[:, 2].max(), sonar[2]), ssp.top_m, ssp.bottom_m)),
+    )
+    meas = np.array([arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad])
+    nu = meas[None, :] - pred.measurement()
+    nu[:, 2] = wrap_pi(nu[:, 2])
+    nu[~np.all(np.isfinite(nu), axis=1)] = np.nan
+    return pred, nu
+
+
+def nearest_in_gate(ids, innovation, covariance):
+    """The id of smallest innovation distance d² = νᵀ S⁻¹ ν inside the gate, or None.
+
+    ``innovation`` (n, 3) from :func:`predict_known` (NaN rows skipped),
+    ``covariance`` (n, 3, 3) the estimator's S of each.
+    """
+    best, best_d2 = None, GATE_CHI2
+    for cid, nu, cov in zip(ids, innovation, covariance, strict=True):
+        if not np.all(np.isfinite(nu)):
+            continue
+        d2 = float(nu @ np.linalg.solve(cov, nu))
+        if d2 < best_d2:
+            best, best_d2 = cid, d2
+    return best
 
 
 @dataclass(frozen=True, kw_only=True)

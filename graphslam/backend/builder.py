@@ -18,7 +18,6 @@ from dataclasses import dataclass, field, replace
 import gtsam
 import numpy as np
 
-from graphslam.acoustics.measurement import predict_fls
 from graphslam.acoustics.model import (
     SspModel,
     acoustic_error,
@@ -26,9 +25,10 @@ from graphslam.acoustics.model import (
 )
 from graphslam.acoustics.raytrace import invert
 from graphslam.backend.association import (
-    GATE_CHI2,
     NEW_CONTACT_ID,
     TentativeContacts,
+    nearest_in_gate,
+    predict_known,
 )
 from graphslam.backend.config import SmootherConfig
 from graphslam.backend.dead_reckoning import dead_reckoning
@@ -53,7 +53,6 @@ from graphslam.factors.seabed import (
 )
 from graphslam.missionlog import MissionLog
 from graphslam.missionlog.pings import ping_stream
-from graphslam.units import wrap_pi
 
 log_ = logging.getLogger(__name__)
 
@@ -446,41 +445,15 @@ class GraphBuilder:
         ssp = self._current_profile(epoch, values, estimate_of)
         known = sorted(set(self.contacts_seen) - self.retired_contacts)
         for arrival in arrivals:
-            best, best_d2 = None, GATE_CHI2
+            best = None
             if known:
                 pos = np.array([self._contact_estimate(c, values, estimate_of) for c in known])
-                pred = predict_fls(
-                    ssp,
-                    sonar_east_m=sonar_guess[0],
-                    sonar_north_m=sonar_guess[1],
-                    sonar_depth_m=float(np.clip(sonar_guess[2], ssp.top_m, ssp.bottom_m)),
-                    heading_rad=arrival.heading_rad,
-                    contact_east_m=pos[:, 0],
-                    contact_north_m=pos[:, 1],
-                    contact_depth_m=np.clip(pos[:, 2], ssp.top_m, ssp.bottom_m),
-                    elevation_hint_rad=np.full(len(known), arrival.elevation_rad),
-                    two_way_time_hint_s=np.full(len(known), arrival.two_way_time_s),
-                    hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
-                    # Not above the sonar (as in acoustic_error): a contact estimate may be.
-                    bottom_depth_m=float(
-                        np.clip(max(pos[:, 2].max(), sonar_guess[2]), ssp.top_m, ssp.bottom_m)
-                    ),
+                pred, nu = predict_known(ssp, sonar_guess, arrival, pos)
+                hl = pred.d_contact
+                cov = np.diag(arrival.noise_sigmas() ** 2) + cfg.association_sigma_m**2 * (
+                    hl @ np.swapaxes(hl, -1, -2)
                 )
-                meas = np.array(
-                    [arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad]
-                )
-                r_cov = np.diag(arrival.noise_sigmas() ** 2)
-                for i, cid in enumerate(known):
-                    h = pred.measurement()[i]
-                    if not np.all(np.isfinite(h)):
-                        continue
-                    nu = h - meas
-                    nu[2] = wrap_pi(nu[2])
-                    hl = pred.d_contact[i]
-                    cov = r_cov + cfg.association_sigma_m**2 * hl @ hl.T
-                    d2 = float(nu @ np.linalg.solve(cov, nu))
-                    if d2 < best_d2:
-                        best, best_d2 = cid, d2
+                best = nearest_in_gate(known, nu, cov)
             if best is not None:
                 self._add_observation(graph, values, k, best, arrival, sonar_guess, estimate_of)
                 self.associated += 1

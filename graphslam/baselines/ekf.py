@@ -31,17 +31,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graphslam.acoustics.measurement import predict_fls
 from graphslam.acoustics.model import (
     acoustic_error,
     representation_covariance,
     velocimeter_error,
 )
 from graphslam.backend.association import (
-    GATE_CHI2,
     NEW_CONTACT_ID,
     AssociationConfig,
     TentativeContacts,
+    nearest_in_gate,
+    predict_known,
 )
 from graphslam.backend.config import FixConfig, SspModelConfig, check_parts
 from graphslam.backend.estimate import Estimate
@@ -58,7 +58,6 @@ from graphslam.baselines.common import (
 )
 from graphslam.missionlog import MissionLog
 from graphslam.missionlog.pings import SensorFigures, ping_stream
-from graphslam.units import wrap_pi
 from graphslam.validation import check_config, check_flags
 
 POS, VEL, BIAS = slice(0, 3), slice(3, 6), slice(6, 8)
@@ -445,43 +444,22 @@ class AbeModel:
         pos = np.array([state.x[state.contact_slice(c)] for c in ids])
         sonar = state.x[POS]
         ssp, jac = profile_for(self.model, state.coefficients(), sonar[2], *pos[:, 2])
-        pred = predict_fls(
-            ssp,
-            sonar_east_m=float(sonar[0]),
-            sonar_north_m=float(sonar[1]),
-            sonar_depth_m=float(np.clip(sonar[2], ssp.top_m, ssp.bottom_m)),
-            heading_rad=arrival.heading_rad,
-            contact_east_m=pos[:, 0],
-            contact_north_m=pos[:, 1],
-            contact_depth_m=np.clip(pos[:, 2], ssp.top_m, ssp.bottom_m),
-            elevation_hint_rad=np.full(len(ids), arrival.elevation_rad),
-            two_way_time_hint_s=np.full(len(ids), arrival.two_way_time_s),
-            hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
-            bottom_depth_m=float(np.clip(max(pos[:, 2].max(), sonar[2]), ssp.top_m, ssp.bottom_m)),
-        )
-        meas = np.array([arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad])
+        pred, nu = predict_known(ssp, sonar, arrival, pos)
         R0 = measurement_cov(arrival, self.noise.sigma_heading_rad)
         extra = (
             representation_cov(self.model, pred.d_speed)
             if self.config.ssp.representation_error and state.n_eof
             else np.zeros((len(ids), 3, 3))
         )
-        best, best_d2 = None, GATE_CHI2
+        S = np.zeros((len(ids), 3, 3))
         for i, cid in enumerate(ids):
-            h = pred.measurement()[i]
-            if not np.all(np.isfinite(h)):
-                continue
-            nu = meas - h
-            nu[2] = wrap_pi(nu[2])
             H = np.zeros((3, state.x.size))
             H[:, POS] = pred.d_sonar[i]
             H[:, state.contact_slice(cid)] = pred.d_contact[i]
             if state.n_eof:
                 H[:, state.eof] = pred.d_speed[i] @ jac
-            S = H @ state.P @ H.T + R0 + extra[i]
-            d2 = float(nu @ np.linalg.solve(S, nu))
-            if d2 < best_d2:
-                best, best_d2 = cid, d2
+            S[i] = H @ state.P @ H.T + R0 + extra[i]
+        best = nearest_in_gate(ids, nu, np.where(np.isfinite(S), S, 0.0) + 0.0)
         return best
 
     def unlabelled_contact(self, state: FilterState, arrival, k: int) -> int | None:
