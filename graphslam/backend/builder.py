@@ -19,6 +19,7 @@ import gtsam
 import numpy as np
 
 from graphslam.acoustics.model import (
+    FlsArrival,
     SspModel,
     acoustic_error,
     representation_covariance,
@@ -32,7 +33,7 @@ from graphslam.backend.association import (
 )
 from graphslam.backend.config import SmootherConfig
 from graphslam.backend.dead_reckoning import dead_reckoning
-from graphslam.backend.screening import screen
+from graphslam.backend.screening import RunCounts, screen
 from graphslam.backend.ssp_model import build_ssp_model, eof_transfer, plan_epochs
 from graphslam.factors import linear
 from graphslam.factors.acoustic import (
@@ -116,6 +117,61 @@ class GraphBuilder:
         return [k for k in counts if k]
 
     # -- helpers -----------------------------------------------------------------
+
+    def run_counts(self, result: gtsam.Values) -> RunCounts:
+        """What the run saw, at the final estimate ``result`` (for the fault report).
+
+        Evaluates every detection with a sonar track id there: rows that
+        never entered the graph or whose factor has no eigenray, and rows
+        whose whitened residual exceeds ``huber_k``.
+        """
+        log, cfg = self.log, self.config
+        det = log.detections
+        no_ray, huber, huber_value = [], [], []
+        for row in np.flatnonzero(det.detection_id >= 0):
+            cid = int(det.detection_id[row])
+            if cid not in self.contacts_seen:
+                no_ray.append(row)
+                continue
+            k = int(det.ping_index[row])
+            epoch = self.epoch_of(k)
+            model = self.model_of(epoch)  # epochs across an EOF-group crossing differ
+            coeff = result.atVector(A(epoch)) if model.n_coefficients else None
+            sonar, contact = result.atVector(X(k)), result.atVector(L(self.variable_of(cid, k)))
+            # The factor's own evaluation: free where the solver evaluated it last.
+            evaluate = self.evaluations.get(int(row))
+            if evaluate is not None:
+                arrival = evaluate.arrival
+                err, *_, ok = evaluate(sonar, contact, coeff)
+            else:
+                arrival = FlsArrival.from_row(det, row, self.heading_at(float(log.pings.time_s[k])))
+                err, *_, ok = acoustic_error(arrival, model, sonar, contact, coeff)
+            if not ok:
+                no_ray.append(row)
+                continue
+            whitened = max(
+                abs(err[0] / arrival.sigma_time_s),
+                abs(err[1] / arrival.sigma_elevation_rad),
+                abs(err[2] / arrival.sigma_bearing_rad),
+            )
+            if cfg.huber_k is not None and whitened > cfg.huber_k:
+                huber.append(row)
+                huber_value.append(float(whitened))
+        used = 0
+        if cfg.association.enabled:
+            used = self.associated + self.n_new_contacts * cfg.association.hits
+        return RunCounts(
+            no_eigenray_rows=np.asarray(no_ray, dtype=int),
+            huber_rows=np.asarray(huber, dtype=int),
+            huber_values=np.asarray(huber_value, dtype=float),
+            n_unlabelled_used=used,
+            skipped=self.skipped_unlabelled,
+            associated=self.associated,
+            contacts_started=self.n_new_contacts,
+            tentative_left=len(self.tentative),
+            acoustic_evaluations=self.stats.evaluations,
+            acoustic_inactive_evaluations=self.stats.inactive,
+        )
 
     def _plan_epochs(self) -> tuple[list[str], np.ndarray]:
         return plan_epochs(self.log, self.config, self.eof_group, self.model, self.dr)

@@ -108,7 +108,7 @@ def estimate_products(
             "nav_fixes_applied": builder.n_fixes,
             "sensor_defaults_used": list(builder.figures.defaults_used),
             "tentative_contacts_left": len(builder.tentative),
-            "faults": runtime_faults(builder, result),
+            "faults": runtime_faults(builder.faults, builder.log, builder.run_counts(result)),
         },
     )
 

@@ -634,100 +634,94 @@ def screen(
     return clean, state.report
 
 
-def runtime_faults(builder, result) -> dict:
-    """The builder's screening report plus what the run saw, as ``Estimate.info["faults"]``.
+@dataclass(frozen=True, kw_only=True)
+class RunCounts:
+    """What a run saw, for :func:`runtime_faults` (made by the estimator that ran).
 
-    Evaluates every detection with a sonar track id at the final estimate
-    ``result`` (``gtsam.Values``): ``no_eigenray`` counts those that never
-    entered the graph (their return does not invert through the SSP
-    estimate, so no contact could start from it) or whose factor is
-    inactive there (no eigenray from the estimated sonar to the estimated
-    contact; the key ``acoustic_inactive_evaluations`` adds how often a
-    factor was inactive during the whole run); ``huber_downweighted`` those with a
-    whitened residual beyond ``config.huber_k``. ``unassociated_detection``
-    counts the unlabelled detections in no factor: skipped (no inversion, or
+    Attributes
+    ----------
+    no_eigenray_rows : ndarray of int
+        Detection rows (of the screened log) with a track id that never
+        entered the graph or whose factor is inactive at the final estimate.
+    huber_rows : ndarray of int
+        Detection rows whose whitened residual exceeds the Huber threshold.
+    huber_values : ndarray
+        Their whitened residuals (σ).
+    n_unlabelled_used : int
+        Unlabelled detections that entered a factor (associated, or a hit
+        of a confirmed new contact).
+    skipped, associated, contacts_started, tentative_left : int
+        The association's counters.
+    acoustic_evaluations, acoustic_inactive_evaluations : int
+        How often an acoustic factor was evaluated, and inactive.
+    """
+
+    no_eigenray_rows: np.ndarray
+    huber_rows: np.ndarray
+    huber_values: np.ndarray
+    n_unlabelled_used: int
+    skipped: int
+    associated: int
+    contacts_started: int
+    tentative_left: int
+    acoustic_evaluations: int
+    acoustic_inactive_evaluations: int
+
+
+def runtime_faults(faults: FaultReport, log: MissionLog, counts: RunCounts) -> dict:
+    """The screening report plus what the run saw, as ``Estimate.info["faults"]``.
+
+    ``no_eigenray`` counts the detections with a track id that never entered
+    the graph (their return does not invert through the SSP estimate, so no
+    contact could start from it) or whose factor is inactive at the final
+    estimate (no eigenray from the estimated sonar to the estimated contact;
+    ``acoustic_inactive_evaluations`` adds how often a factor was inactive
+    during the whole run); ``huber_downweighted`` those with a whitened
+    residual beyond the Huber threshold. ``unassociated_detection`` counts
+    the unlabelled detections in no factor: skipped (no inversion, or
     association off), rejected by every gate and never confirmed as a new
     contact (false alarms die this way).
 
     Parameters
     ----------
-    builder : graphslam.backend.graph.GraphBuilder
-        After the run: its screened ``log``, ``faults``, ``model``,
-        ``config``, ``contacts_seen``, ``stats`` and association counters.
-    result : gtsam.Values
-        The final estimate.
+    faults : FaultReport
+        The screening report of the run's log (not changed).
+    log : MissionLog
+        The screened log the run read.
+    counts : RunCounts
+        What the run saw (``GraphBuilder.run_counts``).
 
     Returns
     -------
     dict
-        :meth:`FaultReport.as_dict` of the combined report (the builder's
-        report is not changed).
+        :meth:`FaultReport.as_dict` of the combined report.
     """
-    from graphslam.acoustics.model import FlsArrival, acoustic_error
-    from graphslam.factors.keys import A, L, X
-
-    report = copy.deepcopy(builder.faults)
-    log, cfg = builder.log, builder.config
+    report = copy.deepcopy(faults)
     det = log.detections
     source = report.source_rows.get("detections", np.arange(len(det)))
-    no_ray, huber, huber_value = [], [], []
-    for row in np.flatnonzero(det.detection_id >= 0):
-        cid = int(det.detection_id[row])
-        if cid not in builder.contacts_seen:
-            no_ray.append(row)
-            continue
-        k = int(det.ping_index[row])
-        epoch = builder.epoch_of(k)
-        model = builder.model_of(epoch)  # epochs across an EOF-group crossing differ
-        coeff = result.atVector(A(epoch)) if model.n_coefficients else None
-        sonar, contact = result.atVector(X(k)), result.atVector(L(builder.variable_of(cid, k)))
-        # The factor's own evaluation: free where the solver evaluated it last.
-        evaluate = builder.evaluations.get(int(row))
-        if evaluate is not None:
-            arrival = evaluate.arrival
-            err, *_, ok = evaluate(sonar, contact, coeff)
-        else:
-            heading = builder.heading_at(float(log.pings.time_s[k]))
-            arrival = FlsArrival.from_row(det, row, heading)
-            err, *_, ok = acoustic_error(arrival, model, sonar, contact, coeff)
-        if not ok:
-            no_ray.append(row)
-            continue
-        whitened = max(
-            abs(err[0] / arrival.sigma_time_s),
-            abs(err[1] / arrival.sigma_elevation_rad),
-            abs(err[2] / arrival.sigma_bearing_rad),
-        )
-        if cfg.huber_k is not None and whitened > cfg.huber_k:
-            huber.append(row)
-            huber_value.append(float(whitened))
-    rows = np.asarray(no_ray, dtype=int)
+    rows = np.asarray(counts.no_eigenray_rows, dtype=int)
     report.add(
         "no_eigenray", "detections", source[rows], "two_way_time_s", det.two_way_time_s[rows]
     )
-    rows = np.asarray(huber, dtype=int)
+    rows = np.asarray(counts.huber_rows, dtype=int)
     report.add(
         "huber_downweighted",
         "detections",
         source[rows],
         "whitened_residual",
-        np.asarray(huber_value),
+        np.asarray(counts.huber_values, dtype=float),
     )
     n_unlabelled = int(np.sum(det.detection_id < 0))
-    if cfg.association.enabled:
-        used = builder.associated + builder.n_new_contacts * cfg.association.hits
-    else:
-        used = 0
     report.add_count(
         "unassociated_detection",
         "detections",
-        n_unlabelled - used,
-        skipped=int(builder.skipped_unlabelled),
-        associated=int(builder.associated),
-        contacts_started=int(builder.n_new_contacts),
-        tentative_left=len(builder.tentative),
+        n_unlabelled - counts.n_unlabelled_used,
+        skipped=int(counts.skipped),
+        associated=int(counts.associated),
+        contacts_started=int(counts.contacts_started),
+        tentative_left=int(counts.tentative_left),
     )
     out = report.as_dict()
-    out["acoustic_evaluations"] = int(builder.stats.evaluations)
-    out["acoustic_inactive_evaluations"] = int(builder.stats.inactive)
+    out["acoustic_evaluations"] = int(counts.acoustic_evaluations)
+    out["acoustic_inactive_evaluations"] = int(counts.acoustic_inactive_evaluations)
     return out
