@@ -369,18 +369,35 @@ def _cmd_world_figures(args: argparse.Namespace) -> int:
 DEFAULT_SCENARIO = "seed-4.1-nav-correction"
 
 
-def _progress(total: int, description: str):
-    from tqdm import tqdm
+def _progress(total: int | None, description: str, unit: str = "ping"):
+    """A tqdm bar on a terminal, otherwise one plain line a minute (graphslam.studies.progress)."""
+    from graphslam.studies.progress import progress_factory
 
-    return tqdm(
-        total=total, desc=description, unit="ping", leave=False, disable=not sys.stderr.isatty()
+    return progress_factory()(total, description, unit)
+
+
+def _claim(args: argparse.Namespace, kind: str, **options):
+    """The ``--out`` folder, checked and locked before any work (graphslam.studies.outputs)."""
+    from graphslam.studies.outputs import claim_out_dir
+
+    return claim_out_dir(
+        args.out, kind=kind, command=f"{PROG} {args.command}", force=args.force, **options
     )
 
 
-def _estimate_and_report(log, args) -> int:
-    from graphslam.studies.run import run_methods, summary
+def _methods(args: argparse.Namespace) -> list[str]:
+    from graphslam.studies.run import METHODS
 
     methods = [m.strip() for m in args.method.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"--method: unknown method '{unknown[0]}' (methods: {', '.join(METHODS)})")
+    return methods
+
+
+def _estimate_and_report(log, args, methods: list[str], context: dict) -> int:
+    from graphslam.studies.run import run_methods, summary
+
     result = run_methods(
         log,
         methods,
@@ -388,25 +405,40 @@ def _estimate_and_report(log, args) -> int:
         progress_factory=_progress,
         chart_crs=args.chart_crs,
         export=args.export,
+        context=context,
     )
     print(summary(result))
     return 0
 
 
+def _command_line(args: argparse.Namespace) -> str:
+    import shlex
+
+    return shlex.join([PROG, *getattr(args, "argv", [args.command])])
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    import time
+
     from graphslam.missionlog import write_log
     from graphslam.scenarios.config import load_scenario
+    from graphslam.studies.progress import stage
 
-    scenario = load_scenario(args.scenario)
-    log = scenario.simulate(seed=args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = write_log(log, out / "mission.nc")
-    print(
-        f"scenario {scenario.name} (seed {log.meta['seed']}): {len(log.pings)} pings, "
-        f"{len(log.detections)} detections; log: {path}"
-    )
-    return _estimate_and_report(log, args)
+    methods = _methods(args)
+    with _claim(args, "run"):
+        scenario = load_scenario(args.scenario)
+        t0 = time.perf_counter()
+        with stage(_progress, "simulate"):
+            log = scenario.simulate(seed=args.seed)
+        simulate_s = time.perf_counter() - t0
+        path = write_log(log, Path(args.out) / "mission.nc")
+        print(
+            f"scenario {scenario.name} (seed {log.meta['seed']}): {len(log.pings)} pings, "
+            f"{len(log.detections)} detections; log: {path}"
+        )
+        context = {"command": _command_line(args), "log": str(path),
+                   "timings": {"simulate": simulate_s}}
+        return _estimate_and_report(log, args, methods, context)
 
 
 def _cmd_smooth(args: argparse.Namespace) -> int:
@@ -416,13 +448,16 @@ def _cmd_smooth(args: argparse.Namespace) -> int:
         raise ValueError("--journal DIR journals the online solver: add --online")
     if args.resume and args.journal is None:
         raise ValueError("--resume continues a journaled run: add --journal DIR")
-    log = read_log(args.log, with_truth=args.truth)
-    if args.online:
-        return _smooth_online(log, args)
-    return _estimate_and_report(log, args)
+    methods = ["isam2"] if args.online else _methods(args)
+    with _claim(args, "smooth", resume=args.resume):
+        log = read_log(args.log, with_truth=args.truth)
+        context = {"command": _command_line(args), "log": str(args.log)}
+        if args.online:
+            return _smooth_online(log, args, context)
+        return _estimate_and_report(log, args, methods, context)
 
 
-def _smooth_online(log, args) -> int:
+def _smooth_online(log, args, context: dict) -> int:
     """The online iSAM2 alone, journaled to (and resumable from) ``--journal DIR``."""
     from graphslam.backend.graph import smooth_online
     from graphslam.studies.run import run_methods, summary
@@ -440,6 +475,7 @@ def _smooth_online(log, args) -> int:
         runners={"isam2": online},
         chart_crs=args.chart_crs,
         export=args.export,
+        context=context,
     )
     info = result.estimates["isam2"].info
     if "journal" in info:
@@ -475,6 +511,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
     for label, path in export_chart(args.chart, **wanted).items():
         print(f"wrote {label}: {path}")
     return 0
+
+
+def _add_force_option(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help=f"{what} (never one another process is writing; docs/outputs.md)",
+    )
 
 
 def _add_chart_options(parser: argparse.ArgumentParser) -> None:
@@ -529,18 +573,21 @@ def _report_import(path: Path) -> None:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
+    from graphslam.studies.outputs import check_out_path
     from graphslam.studies.study import load_study, run_study
 
     if args.jobs == 0 or args.jobs < -1:
         raise ValueError(f"--jobs {args.jobs}: give a positive number of workers, or -1 for all")
+    check_out_path(args.out)  # before the study file is read and its scenarios checked
     config = load_study(args.config)
-    result = run_study(
-        config,
-        args.out,
-        n_jobs=args.jobs,
-        scheduler=args.scheduler,
-        progress=sys.stderr.isatty(),
-    )
+    with _claim(args, "study", study=config.name):
+        result = run_study(
+            config,
+            args.out,
+            n_jobs=args.jobs,
+            scheduler=args.scheduler,
+            progress=_progress,
+        )
     print(
         f"study {config.name}: {len(result.executed)} runs executed, "
         f"{len(result.skipped)} already done"
@@ -668,6 +715,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--method", default="dead-reckoning,isam2,batch", help=methods_help)
     run.add_argument("--seed", type=int, default=None, metavar="N")
     run.add_argument("--out", required=True, metavar="DIR")
+    _add_force_option(run, "overwrite a finished run in DIR")
     _add_chart_options(run)
     run.set_defaults(func=_cmd_run)
 
@@ -696,6 +744,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --journal: replay DIR's journal (after a crash or kill) and carry on",
     )
+    _add_force_option(smooth, "overwrite a finished run in DIR")
     _add_chart_options(smooth)
     smooth.set_defaults(func=_cmd_smooth)
 
@@ -766,8 +815,29 @@ def _parser() -> argparse.ArgumentParser:
         metavar="ADDR",
         help="Dask distributed scheduler (tcp://host:port): run on that cluster instead",
     )
+    _add_force_option(study, "use DIR even if it holds a run or a different study")
     study.set_defaults(func=_cmd_study)
     return parser
+
+
+def _out_is_a_file(argv: list[str]) -> str | None:
+    """The error for a ``run``/``smooth``/``study`` ``--out`` that is a file, before anything
+    is imported (building the parser imports the estimators: seconds)."""
+    from graphslam.studies.outputs import OutputError, check_out_path
+
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command not in ("run", "smooth", "study"):
+        return None
+    for i, arg in enumerate(argv):
+        value = arg.split("=", 1)[1] if arg.startswith("--out=") else None
+        if arg == "--out" and i + 1 < len(argv):
+            value = argv[i + 1]
+        if value:
+            try:
+                check_out_path(value)
+            except OutputError as exc:
+                return str(exc)
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -778,11 +848,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv : sequence of str, optional
         Arguments without the program name; default ``sys.argv[1:]``.
     """
+    early = _out_is_a_file(sys.argv[1:] if argv is None else list(argv))
+    if early is not None:
+        print(f"{PROG}: error: {early}", file=sys.stderr)
+        return 2
     parser = _parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # usage errors (2), --help and --version (0)
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     with _stderr_logging(args.verbose):
         try:
             return args.func(args)
@@ -794,6 +869,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (ValueError, OSError) as exc:
             print(f"{PROG}: error: {_error_line(exc)}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP in a study
+            signum = getattr(exc, "signal", 2)
+            print(f"{PROG}: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+            return 128 + signum
 
 
 if __name__ == "__main__":

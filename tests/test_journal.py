@@ -343,7 +343,9 @@ def test_cli_errors_are_one_line_with_exit_status_2(tmp_path, capsys):
     assert "add --journal DIR" in capsys.readouterr().err
     assert main(["smooth", str(log_a), "--online", "--journal", journal, "--out", out]) == 0
     assert "0 pings replayed, 3 appended" in capsys.readouterr().out
-    assert main(["smooth", str(log_a), "--online", "--journal", journal, "--out", out]) == 2
+    # A new --out (the old one holds that run: refused, docs/outputs.md): the journal refuses.
+    out2 = str(tmp_path / "out2")
+    assert main(["smooth", str(log_a), "--online", "--journal", journal, "--out", out2]) == 2
     assert "pass --resume" in capsys.readouterr().err
     code = main(["smooth", str(log_b), "--online", "--journal", journal, "--out", out, "--resume"])
     err = capsys.readouterr().err

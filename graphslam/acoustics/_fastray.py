@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -1232,24 +1233,112 @@ def eigenrays_table(
     return EigenrayTable(**fields)
 
 
-def warm_up() -> float:
-    """Compile (or load from numba's cache) every kernel; returns the seconds it took."""
+#: The groups of kernels :func:`warm_up_kernels` can prepare, by the entry point that uses them:
+#: ``nearest`` (:func:`nearest_eigenray`), ``table`` (:func:`eigenrays_table`), ``fls``
+#: (one contact: ``measurement.fls_single`` and ``predict_fls``, the factor and the filters),
+#: ``fls_many`` (``measurement.fls_many``, the batch smoother) and ``invert`` (:func:`invert`
+#: and :func:`trace_to_time`, the seabed factor's inversion of bottom returns).
+KERNEL_GROUPS = ("nearest", "table", "fls", "fls_many", "invert")
+#: The groups the estimators call (the eigenray API's ``nearest`` and ``table`` are not among them).
+ESTIMATOR_KERNELS = ("fls", "fls_many", "invert")
+
+
+class WarmUp(NamedTuple):
+    """What :func:`warm_up_kernels` did.
+
+    Attributes
+    ----------
+    seconds : float
+        Wall-clock time it took.
+    compiled : int
+        Kernel signatures compiled (not found in numba's cache, or stale).
+    loaded : int
+        Kernel signatures loaded from numba's cache.
+    """
+
+    seconds: float
+    compiled: int
+    loaded: int
+
+
+def _dispatchers() -> list:
+    from numba.core.registry import CPUDispatcher
+
+    return [v for v in globals().values() if isinstance(v, CPUDispatcher)]
+
+
+def cache_counts() -> tuple[int, int]:
+    """(loaded from cache, compiled) kernel signatures so far in this process, over every kernel."""
+    hits = misses = 0
+    for d in _dispatchers():
+        hits += sum(d.stats.cache_hits.values())
+        misses += sum(d.stats.cache_misses.values())
+    return hits, misses
+
+
+def signature_counts() -> dict[str, int]:
+    """Compiled or loaded signatures per kernel (a kernel that grows during a timed run compiled
+    there: the check of ``tests/test_kernels.py``)."""
+    return {d.py_func.__name__: len(d.signatures) for d in _dispatchers()}
+
+
+def warm_up_kernels(groups=KERNEL_GROUPS) -> WarmUp:
+    """Compile (or load from numba's cache) the kernels of ``groups``, with the argument types
+    the library passes them, so that no later call compiles.
+
+    Each call goes through the same entry point, or the same array preparation, as the
+    library's own calls (read-only profile nodes where those are read-only, writable arrays
+    where ``fls_many`` makes them so): numba compiles one machine-code version per argument
+    type signature, and a version compiled here for other types would leave the real one to
+    compile inside a timed ping.
+
+    Parameters
+    ----------
+    groups : iterable of str, default :data:`KERNEL_GROUPS`
+        Names in :data:`KERNEL_GROUPS`; :data:`ESTIMATOR_KERNELS` are those the estimators use.
+    """
+    groups = tuple(groups)
+    unknown = sorted(set(groups) - set(KERNEL_GROUPS))
+    if unknown:
+        raise ValueError(
+            f"unknown kernel group '{unknown[0]}' (groups: {', '.join(KERNEL_GROUPS)})"
+        )
+    hits0, misses0 = cache_counts()
     t0 = time.perf_counter()
     ssp = SoundSpeedProfile(depth_m=[0.0, 50.0, 100.0], speed_mps=[1510.0, 1500.0, 1505.0])
-    nearest_eigenray(ssp, source_depth_m=20.0, target_depth_m=90.0, range_m=500.0,
-                     elevation_hint_rad=0.0, two_way_time_hint_s=0.7)
-    eigenrays_table(ssp, source_depth_m=20.0, target_depth_m=[90.0], range_m=[500.0],
-                    derivatives=True)
-    one, zero, nan = np.ones(1), np.zeros(1), np.full(1, np.nan)
-    ints = np.zeros(1, np.int64)
-    _fls_many_kernel(
-        np.asarray(ssp.depth_m, float)[None], np.asarray(ssp.speed_mps, float)[None],
-        np.array([ssp.n_nodes]), ints, np.array([[0.0, 0.0, 20.0]]), zero,
-        np.array([[300.0, 0.0, 90.0]]), np.array([90.0]), zero, nan, 1e-3 * one, 1e-2 * one, 4,
-        nan, ints - 1, ints, ints.copy(), ints.copy(), np.empty((1, 3)), np.empty((1, 3, 3)),
-        np.empty((1, 3, 3)), np.zeros((1, 3, ssp.n_nodes)), 0, 1,
-    )  # fmt: skip
-    return time.perf_counter() - t0
+    nan = math.nan
+    if "nearest" in groups:
+        nearest_eigenray(ssp, source_depth_m=20.0, target_depth_m=90.0, range_m=500.0,
+                         elevation_hint_rad=0.0, two_way_time_hint_s=0.7)
+    if "table" in groups:
+        eigenrays_table(ssp, source_depth_m=20.0, target_depth_m=[90.0], range_m=[500.0],
+                        derivatives=True)
+    if "fls" in groups:
+        # measurement.fls_single / _predict_compiled: the profile's own (read-only) nodes.
+        _fls_kernel(ssp.depth_m, ssp.speed_mps, np.array([0.0, 0.0, 20.0]), 0.0,
+                    np.array([300.0, 0.0, 90.0]), 90.0, nan, nan, 1e-3, 1e-2, -1, -1, 4)
+    if "fls_many" in groups:
+        # measurement.fls_many: every array C-ordered and writable (np.require(..., "W")).
+        one, zero = np.ones(1), np.zeros(1)
+        ints = np.zeros(1, np.int64)
+        _fls_many_kernel(
+            np.array(ssp.depth_m, float)[None], np.array(ssp.speed_mps, float)[None],
+            np.array([ssp.n_nodes]), ints.copy(), np.array([[0.0, 0.0, 20.0]]), zero.copy(),
+            np.array([[300.0, 0.0, 90.0]]), np.array([90.0]), zero.copy(), np.full(1, nan),
+            1e-3 * one, 1e-2 * one, 4, np.full(1, nan), ints - 1, ints.copy(), ints.copy(),
+            ints.copy(), np.empty((1, 3)), np.empty((1, 3, 3)), np.empty((1, 3, 3)),
+            np.zeros((1, 3, ssp.n_nodes)), 0, 1,
+        )
+    if "invert" in groups:
+        invert(ssp, source_depth_m=20.0, two_way_time_s=np.array([0.2]),
+               elevation_rad=np.array([-0.5]))
+    hits, misses = cache_counts()
+    return WarmUp(time.perf_counter() - t0, misses - misses0, hits - hits0)
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel; returns the seconds it took."""
+    return warm_up_kernels(KERNEL_GROUPS).seconds
 
 
 @njit(**_JIT)

@@ -346,17 +346,29 @@ def _create(path: Path, header: dict):
     return handle
 
 
-def _lock(directory: Path) -> int:
+def lock_exclusive(path) -> int | None:
+    """Take an exclusive ``flock`` on ``path`` (created if needed) without waiting.
+
+    Returns the open descriptor (the lock lasts until it is closed, or until
+    the process ends, however it ends: a lock never outlives its holder), or
+    None when another open file holds the lock. Shared by the journal and
+    the output folders of :mod:`graphslam.studies.outputs`.
+    """
     import fcntl
 
-    fd = os.open(directory / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as exc:
         os.close(fd)
         if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-            raise JournalError(
-                f"{directory}: the journal is in use by another running process"
-            ) from exc
+            return None
         raise
+    return fd
+
+
+def _lock(directory: Path) -> int:
+    fd = lock_exclusive(directory / LOCK_FILE)
+    if fd is None:
+        raise JournalError(f"{directory}: the journal is in use by another running process")
     return fd

@@ -12,7 +12,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
@@ -35,6 +36,8 @@ from graphslam.backend.screening import screen
 from graphslam.baselines.contract import METHODS as REGISTRY
 from graphslam.baselines.contract import run_method
 from graphslam.missionlog import MissionLog
+from graphslam.studies.kernels import CompileWatch, describe, prepare_kernels
+from graphslam.studies.progress import method_warnings, stage
 
 log_ = logging.getLogger(__name__)
 
@@ -45,12 +48,18 @@ METHODS: dict[str, Callable] = {name: partial(run_method, name) for name in REGI
 
 @dataclass(frozen=True, kw_only=True)
 class RunResult:
-    """Where everything went and the metrics per method (empty without truth)."""
+    """Where everything went and the metrics per method (empty without truth).
+
+    ``timings`` maps stage (``"<method>"``, ``"<method> chart"``, ``"figures"``, ...) to
+    seconds; ``kernels`` is :func:`graphslam.studies.kernels.prepare_kernels`'s record.
+    """
 
     out_dir: Path
     estimates: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    kernels: dict = field(default_factory=dict)
 
 
 def _json_safe(value):
@@ -82,6 +91,8 @@ def run_methods(
     figures: bool = True,
     progress_factory=None,
     runners: dict[str, Callable] | None = None,
+    report: bool = True,
+    context: Mapping | None = None,
 ) -> RunResult:
     """Run each method on ``log`` and write products under ``out_dir``.
 
@@ -111,12 +122,28 @@ def run_methods(
     figures : bool, default True
         Draw and write the PNG figures (matplotlib, Agg backend).
     progress_factory : callable, optional
-        ``progress_factory(total, description)`` returning an object with
-        ``update(n)`` and ``close()`` (a tqdm bar), for the online method.
+        ``progress_factory(total, description, unit)`` returning an object with
+        ``update(n)``, ``refresh()`` and ``close()`` (a tqdm bar, or
+        :func:`graphslam.studies.progress.progress_factory`'s minute lines): one
+        per method (its pings), per chart, for the kernels and the figures.
     runners : dict, optional
         Method name -> callable with the signature of a :data:`METHODS`
         entry, used instead of that entry (e.g. the online smoother with a
         journal, from ``graphslam smooth --online --journal``).
+    report : bool, default True
+        Write ``report.html`` (:mod:`graphslam.studies.report`) and the run's
+        manifest ``run.json`` (what ran, configuration, timings, files).
+    context : mapping, optional
+        Lines for the report's head and the manifest (``command``, ``log``, ...);
+        a ``timings`` entry (stage -> seconds, e.g. the simulation) goes first in
+        the timings.
+
+    The numba kernels the methods use are compiled (or loaded from numba's
+    cache) before the first method runs (:func:`graphslam.studies.kernels.prepare_kernels`),
+    so no latency includes compilation; a kernel that still compiles inside a
+    method is reported (a warning, and ``compiled_during`` in ``metrics.json``).
+    Warnings logged while a method runs are prefixed with its name; the log is
+    screened once first, and the same fault warnings are not repeated per method.
     """
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -126,61 +153,136 @@ def run_methods(
     config = config or SmootherConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    started = time.time()
     result = RunResult(out_dir=out)
+    result.timings.update((context or {}).get("timings", {}))
+    # Every estimator screens the log itself; screening it once here prints its faults
+    # once, and the same lines from the estimators are dropped (method_warnings).
+    seen: set[str] = set()
+    with method_warnings("mission log", seen=seen, record_seen=True):
+        screened, screening = screen(log)
+    result.kernels.update(prepare_kernels(methods, progress_factory=progress_factory))
+    result.timings["numba kernels"] = result.kernels["compile_s"]
+    watch = CompileWatch()
+    compiled_during: dict[str, list[str]] = {}
     charts = {}
     for name in methods:
-        bar = progress_factory(len(log.pings), name) if progress_factory else None
         runner = (runners or {}).get(name, METHODS[name])
-        est = runner(log, config, bar.update if bar else None)
-        if bar:
-            bar.close()
-        result.estimates[name] = est
-        path = out / f"{name}_estimate.npz"
-        _write_estimate(est, path)
-        result.files[f"{name}_estimate"] = str(path)
-        # Estimators drop faulty pings (graphslam.backend.screening): score them on the
-        # same screened log, whose truth is realigned row for row.
-        ref = log if est.time_s.size == len(log.pings) else screen(log)[0]
-        sounded = None
-        if len(ref.fan) and np.isfinite(est.ssp_speed_mps).all():
-            sounded = soundings(ref.without_truth(), est)
-            chart = grid_chart(
-                sounded,
-                cell_m=chart_cell_m,
-                crs=chart_crs,
-                contacts=ContactPoints.from_estimate(est),
-            )
-            charts[name] = chart
-            path = write_chart(chart, out / f"{name}_chart.nc")
-            result.files[f"{name}_chart"] = str(path)
-            if export:
-                written = export_chart(
-                    chart,
-                    bag=out / f"{name}_chart.bag",
-                    geotiff=out / f"{name}_chart.tif",
-                    soundings=out / f"{name}_soundings.csv",
-                    contacts=out / f"{name}_contacts.geojson",
+        watch.start()
+        t0 = time.perf_counter()
+        with method_warnings(name, seen=seen):
+            with stage(progress_factory, name, total=len(log.pings)) as bar:
+                est = runner(log, config, bar.update if bar is not None else None)
+            result.timings[name] = time.perf_counter() - t0
+            grew = watch.changes()
+            if grew:
+                compiled_during[name] = grew
+                log_.warning(
+                    "numba compiled %s while the method ran: its run time and latencies "
+                    "include that compilation", ", ".join(grew)
                 )
-                result.files.update({f"{name}_{k}": str(v) for k, v in written.items()})
-        if log.truth is not None:
-            result.metrics[name] = metrics(ref, est)
-            if sounded is not None:
-                result.metrics[name].update(
-                    chart_error_summary(ref, sounded, cell_m=chart_cell_m, crs=chart_crs)
-                )
+            result.estimates[name] = est
+            path = out / f"{name}_estimate.npz"
+            _write_estimate(est, path)
+            result.files[f"{name}_estimate"] = str(path)
+            # Estimators drop faulty pings (graphslam.backend.screening): score them on the
+            # same screened log, whose truth is realigned row for row.
+            ref = log if est.time_s.size == len(log.pings) else screened
+            t0 = time.perf_counter()
+            sounded = None
+            if len(ref.fan) and np.isfinite(est.ssp_speed_mps).all():
+                with stage(progress_factory, f"{name}: chart"):
+                    sounded = soundings(ref.without_truth(), est)
+                    chart = grid_chart(
+                        sounded,
+                        cell_m=chart_cell_m,
+                        crs=chart_crs,
+                        contacts=ContactPoints.from_estimate(est),
+                    )
+                    charts[name] = chart
+                    path = write_chart(chart, out / f"{name}_chart.nc")
+                    result.files[f"{name}_chart"] = str(path)
+                    if export:
+                        written = export_chart(
+                            chart,
+                            bag=out / f"{name}_chart.bag",
+                            geotiff=out / f"{name}_chart.tif",
+                            soundings=out / f"{name}_soundings.csv",
+                            contacts=out / f"{name}_contacts.geojson",
+                        )
+                        result.files.update({f"{name}_{k}": str(v) for k, v in written.items()})
+            if log.truth is not None:
+                result.metrics[name] = metrics(ref, est)
+                if sounded is not None:
+                    result.metrics[name].update(
+                        chart_error_summary(ref, sounded, cell_m=chart_cell_m, crs=chart_crs)
+                    )
+                if name in compiled_during:
+                    result.metrics[name]["compiled_during"] = compiled_during[name]
+            result.timings[f"{name}: chart and scores"] = time.perf_counter() - t0
+    faults = {m: e.info.get("faults") for m, e in result.estimates.items()}
     if log.truth is not None:
         path = out / "metrics.json"
         doc = {
             "scenario": str(log.meta.get("scenario", "")),
             "seed": log.meta.get("seed"),
             "methods": _json_safe(result.metrics),
-            "faults": _json_safe({m: e.info.get("faults") for m, e in result.estimates.items()}),
+            "faults": _json_safe(faults),
+            "kernels": _json_safe(result.kernels),
+            "timings": _json_safe(result.timings),
         }
         path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
         result.files["metrics"] = str(path)
     if figures:
-        result.files.update(_write_figures(log, result.estimates, charts, out))
+        t0 = time.perf_counter()
+        with stage(progress_factory, "figures"):
+            result.files.update(_write_figures(log, result.estimates, charts, out))
+        result.timings["figures"] = time.perf_counter() - t0
+    if report:
+        faults = {"mission log": screening.as_dict(), **faults}
+        _write_report_and_manifest(log, result, config, faults, context or {}, started)
     return result
+
+
+def _write_report_and_manifest(log, result: RunResult, config, faults, context, started) -> None:
+    from graphslam import __version__
+    from graphslam.studies.outputs import RUN_MANIFEST
+    from graphslam.studies.report import write_report
+
+    meta = log.meta
+    title = f"graphslam: {meta.get('scenario') or context.get('log', 'mission log')}"
+    if meta.get("seed") is not None:
+        title += f" (seed {meta['seed']})"
+    extra = {k: v for k, v in context.items() if k != "timings"}
+    extra.update(methods=", ".join(result.estimates), pings=len(log.pings),
+                 truth="yes" if log.truth is not None else "no")
+    path = write_report(
+        result.out_dir,
+        title=title,
+        metrics=result.metrics,
+        faults=faults,
+        files=result.files,
+        timings=result.timings,
+        kernels=result.kernels,
+        config=config,
+        context=extra,
+    )
+    result.files["report"] = str(path)
+    manifest = {
+        "graphslam": __version__,
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **extra,
+        "scenario": str(meta.get("scenario", "")),
+        "seed": meta.get("seed"),
+        "methods": list(result.estimates),
+        "kernels": result.kernels,
+        "timings": result.timings,
+        "config": repr(config),
+        "files": {k: Path(v).name for k, v in result.files.items()},
+    }
+    path = result.out_dir / RUN_MANIFEST
+    path.write_text(json.dumps(_json_safe(manifest), indent=2, allow_nan=False) + "\n")
 
 
 def _write_figures(log: MissionLog, estimates: dict, charts: dict, out: Path) -> dict[str, str]:
@@ -230,6 +332,8 @@ def summary(result: RunResult) -> str:
     lines = []
     if result.metrics:
         lines.append(metrics_table(result.metrics))
+    if result.kernels:
+        lines.append(f"numba kernels: {describe(result.kernels)}; not in any latency")
     lines.append(f"outputs in {result.out_dir}:")
     lines.extend(f"  {key}: {path}" for key, path in result.files.items())
     return "\n".join(lines)

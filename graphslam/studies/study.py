@@ -59,6 +59,7 @@ TIMING_VARIABLES = (
     "latency_p90_s",
     "latency_p99_s",
     "latency_max_s",
+    "compile_s",
 )
 #: Per-ping variables (dimension ``time``: the ping index).
 TIME_VARIABLES = (
@@ -389,7 +390,10 @@ def execute_record(record: RunRecord) -> xr.Dataset:
         ``run_time_per_ping_s``, ``s44_met_<order>`` (1 when at least 95 %
         of the re-inverted soundings lie within the order's TVU and THU at
         their true depth, NaN without a chart) and ``s44_order_met`` (the
-        strictest such order, or "none"). Attributes: the record, and
+        strictest such order, or "none"), ``compile_s`` (the numba kernels this
+        process compiled or loaded for the method before its clock started: the
+        first run of a worker pays it, later ones find them ready). Warnings
+        logged during the run are prefixed with its key. Attributes: the record, and
         ``error`` — empty, or the exception that stopped the estimator or its
         scoring (then the Dataset has no metrics and no pings; the run counts
         as failed and is run again on restart). A scenario that cannot be
@@ -397,6 +401,8 @@ def execute_record(record: RunRecord) -> xr.Dataset:
     """
     from graphslam.backend.metrics import metrics, truth_estimate
     from graphslam.scenarios.config import parse_scenario
+    from graphslam.studies.kernels import prepare_kernels
+    from graphslam.studies.progress import method_warnings
     from graphslam.studies.run import METHODS
 
     attrs = {
@@ -410,10 +416,12 @@ def execute_record(record: RunRecord) -> xr.Dataset:
     scenario = parse_scenario(record.scenario_toml, source=f"{record.scenario}.toml")
     log = scenario.simulate(seed=record.seed)
     config = SmootherConfig().with_options(dict(record.method_options))
+    kernels = prepare_kernels([record.method])  # before the estimator's clock starts
     try:
-        est = METHODS[record.method](log, config, None)
-        chart = record.chart and len(log.fan) > 0 and bool(np.isfinite(est.ssp_speed_mps).all())
-        scores = metrics(log, est, chart=chart)
+        with method_warnings(record.key):
+            est = METHODS[record.method](log, config, None)
+            chart = record.chart and len(log.fan) > 0 and bool(np.isfinite(est.ssp_speed_mps).all())
+            scores = metrics(log, est, chart=chart)
     except Exception as exc:  # one failed run must not sink a study
         # The failure is the result of this run: recorded, counted in the
         # summary, and tried again when the study is restarted.
@@ -425,6 +433,7 @@ def execute_record(record: RunRecord) -> xr.Dataset:
                           attrs=attrs)
     k = max(int(scores["n_pings"]), 1)
     scores["run_time_per_ping_s"] = scores["run_time_s"] / k
+    scores["compile_s"] = kernels["compile_s"]
     scores.update(s44.orders_met_by_errors(scores))
 
     err = est.position_m - truth_estimate(log).position_m
@@ -514,7 +523,7 @@ def _results(
                 yield index[future.key], future.result()
                 future.release()
         return
-    from joblib import Parallel, delayed
+    from graphslam.studies.workers import local_results
 
     def job(i: int, record: RunRecord) -> tuple[int, xr.Dataset]:
         return i, execute_record(record)
@@ -523,8 +532,8 @@ def _results(
         for i, record in enumerate(records):
             yield job(i, record)
         return
-    parallel = Parallel(n_jobs=n_jobs, return_as="generator_unordered")
-    yield from parallel(delayed(job)(i, r) for i, r in enumerate(records))
+    # Workers that end with this process, even after kill -9 (graphslam.studies.workers).
+    yield from local_results(job, records, n_jobs)
 
 
 def run_study(
@@ -533,7 +542,7 @@ def run_study(
     *,
     n_jobs: int = -1,
     scheduler: str | None = None,
-    progress: bool = True,
+    progress=True,
 ) -> StudyResult:
     """Run every record not already done, then merge and summarize.
 
@@ -550,17 +559,31 @@ def run_study(
         records on that cluster instead (``n_jobs`` is then ignored).
         Workers need the package installed; results come back to this
         process, which alone writes files.
-    progress : bool, default True
-        Show a tqdm bar on stderr.
+    progress : bool or callable, default True
+        True: a tqdm bar when stderr is a terminal, else a line a minute
+        (:func:`graphslam.studies.progress.progress_factory`); or such a factory.
+
+    ``out_dir/study.json`` names the study (``graphslam study`` refuses a
+    folder holding another one, :mod:`graphslam.studies.outputs`). SIGTERM
+    and SIGHUP end the study like Ctrl-C; on either, or any error, the local
+    workers are killed before the exception propagates
+    (:mod:`graphslam.studies.workers`).
 
     Returns
     -------
     StudyResult
     """
-    from tqdm import tqdm
+    from graphslam.studies.outputs import STUDY_MANIFEST
+    from graphslam.studies.progress import progress_factory, stage
+    from graphslam.studies.workers import ending_on_signals
 
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    manifest = {"study": config.name, "source": config.source, "methods": list(config.methods),
+                "scenarios": list(config.scenarios), "n_seeds": config.n_seeds,
+                "root_seed": config.root_seed}
+    (out / STUDY_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    factory = progress if callable(progress) else (progress_factory() if progress else None)
     records = study_records(config)
     todo = [r for r in records if not _is_done(_run_path(out, r), r)]
     skipped = tuple(r.key for r in records if r not in todo)
@@ -568,11 +591,15 @@ def run_study(
         logger.info("%d of %d runs already done in %s", len(skipped), len(records), out)
     executed = []
     t0 = time.perf_counter()
-    with tqdm(total=len(todo), desc=config.name, unit="run", disable=not progress) as bar:
+    with (
+        ending_on_signals(),
+        stage(factory, f"study {config.name}", total=len(todo), unit="run") as bar,
+    ):
         for i, ds in _results(todo, n_jobs=n_jobs, scheduler=scheduler):
             _save_run(ds, _run_path(out, todo[i]))
             executed.append(todo[i].key)
-            bar.update(1)
+            if bar is not None:
+                bar.update(1)
     logger.info("%d runs in %.1f s", len(executed), time.perf_counter() - t0)
     runs = [_load_run(_run_path(out, r)) for r in records]
     dataset = merge_runs(runs, config)
