@@ -415,3 +415,73 @@ def test_row_nanmedian_is_numpys():
         a[:, 0] = rng.normal(size=500)  # a finite value in every row
         a = a[:, rng.permutation(m)]
         assert np.array_equal(_row_nanmedian(a), np.nanmedian(a, axis=1))
+
+
+def test_values_no_sensor_can_produce_are_screened(log, clean_run):
+    """A NAV fix at 1e30 m moved the whole solution there, and an INS velocity of 1e30
+    ended in an OverflowError in the chart: both are now dropped and reported."""
+    two_fixes = replace(
+        log.navfix,
+        time_s=np.r_[log.navfix.time_s, 20.0],
+        east_m=np.r_[log.navfix.east_m, 1e30],
+        north_m=np.r_[log.navfix.north_m, 0.0],
+        sigma_m=np.r_[log.navfix.sigma_m, 4.0],
+    )
+    faulty = replace(
+        log, navfix=two_fixes, ins=_with_column(log.ins, "velocity_north_mps", 12, 1e30)
+    )
+    run = _run(faulty)
+    assert _faults(run[0]) == {"position_out_of_range": 1, "speed_over_ground_out_of_range": 1}
+    assert _tables(run[0], "position_out_of_range") == {"navfix": 1}
+    _assert_within(run, clean_run)
+
+
+def test_a_fix_that_contradicts_dead_reckoning_is_screened(log, clean_run):
+    """A fix 2 km off 20 s after the start: no INS drift explains it (0.5 m/s x 20 s + 6σ)."""
+    nav = log.navfix
+    t = log.truth.track
+    east = float(np.interp(20.0, t.time_s, t.east_m)) + 2000.0
+    north = float(np.interp(20.0, t.time_s, t.north_m))
+    faulty = replace(
+        log,
+        navfix=replace(
+            nav,
+            time_s=np.r_[nav.time_s, 20.0],
+            east_m=np.r_[nav.east_m, east],
+            north_m=np.r_[nav.north_m, north],
+            sigma_m=np.r_[nav.sigma_m, 4.0],
+        ),
+    )
+    clean, report = screen(faulty)
+    assert report.counts == {"fix_contradicts_dead_reckoning": 1}
+    example = report.entries["fix_contradicts_dead_reckoning"]["examples"][0]
+    assert example["row"] == 1
+    assert 1950.0 < example["value"] < 2050.0  # its distance from dead reckoning (m)
+    _assert_same_tables(clean, log)
+    # A fix that agrees (the truth itself, 20 s on) is kept.
+    good = replace(faulty, navfix=replace(faulty.navfix, east_m=np.r_[nav.east_m, east - 2000.0]))
+    assert screen(good)[1].counts == {}
+    _assert_within(_run(faulty), clean_run)
+
+
+def test_pings_beyond_the_ins_record_are_dropped_and_reported(log):
+    """An INS table that ends halfway: dead reckoning was 76 m off with a claimed 6.7 m 1σ.
+    The pings it does not cover cannot be dead-reckoned and are dropped (with their
+    detections); a depth table that ends early is reported and its pings lose the depth
+    measurement."""
+    t_half = float(log.pings.time_s[9]) + 0.5
+    faulty = replace(
+        log,
+        ins=log.ins.select(log.ins.time_s <= t_half),
+        depth=log.depth.select(log.depth.time_s <= t_half + 5.0),
+    )
+    clean, report = screen(faulty)
+    n_out = int(np.sum(log.pings.time_s > t_half + 2.0 * np.median(np.diff(log.ins.time_s))))
+    assert n_out >= 8
+    assert report.count("ping_outside_ins") == n_out
+    assert report.count("parent_dropped", "detections") > 0
+    assert len(clean.pings) == N_PINGS - n_out
+    assert report.count("ping_outside_depth") == 0  # those pings are gone already
+    est = smooth_online(faulty, CONFIG)
+    assert est.time_s.size == N_PINGS - n_out
+    assert _faults(est)["ping_outside_ins"] == n_out

@@ -268,7 +268,10 @@ class GraphBuilder:
             graph.add(linear.nav_fix(k, east, north, fix.sigma_m, lead_s=fix.lead_s))
             self.n_fixes += 1
         if ping.fixes and cfg.fixes.resets_bias:
-            graph.add(linear.bias_prior(k, np.zeros(2), FIX_RESET_SIGMA_MPS))
+            # β = 0 at the fix, random-walked since (the nearest fix of the ping).
+            nearest = min(ping.fixes, key=lambda f: abs(f.lead_s))
+            sigma = nearest.reset_sigma_mps(figures, FIX_RESET_SIGMA_MPS)
+            graph.add(linear.bias_prior(k, np.zeros(2), sigma))
         # FLS detections (first, contacts that waited for an eigenray).
         if self.pending:
             self._retry_pending(graph, values, k, estimate_of, epoch)

@@ -23,7 +23,7 @@ benchmark's ``--config``, a notebook — go through
 
 >>> cfg = SmootherConfig().with_options({"isam2.factorization": "CHOLESKY"}, seabed_roughness_m=6.0)
 >>> cfg.seabed.roughness_m, cfg.isam2.factorization, cfg.fixes.window_s
-(6.0, 'CHOLESKY', 1.0)
+(6.0, 'CHOLESKY', 600.0)
 """
 
 from __future__ import annotations
@@ -94,14 +94,17 @@ class FixConfig:
     Parameters
     ----------
     window_s : float
-        A fix belongs to its nearest ping when within this time (s) [1.0];
-        it is carried to the ping through the INS (graphslam.missionlog.pings).
+        A fix belongs to its nearest ping when within this time (s) [600];
+        it is carried to the ping through the INS, its σ grown by the INS
+        noise over the interval (graphslam.missionlog.pings), so a surface
+        fix taken before the dive still anchors the track. The earliest fix
+        always anchors the first ping.
     resets_bias : bool
         A NAV fix resets the INS (the seed's "fix resets β"): β = 0 at that
         ping [True].
     """
 
-    window_s: float = 1.0
+    window_s: float = 600.0
     resets_bias: bool = True
 
     def __post_init__(self) -> None:

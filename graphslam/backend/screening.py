@@ -44,6 +44,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from graphslam.acoustics.ssp import MAX_SPEED_MPS, MIN_SPEED_MPS
+from graphslam.missionlog.pings import COVERAGE_TOLERANCE_INTERVALS, VelocityIntegral, covered
 from graphslam.missionlog.records import (
     AssociationTruth,
     MissionLog,
@@ -64,6 +65,12 @@ FAULT_TYPES: Mapping[str, str] = {
     "travel_time_beyond_range": "row dropped",
     "speed_out_of_range": "row dropped",
     "depth_out_of_range": "row dropped",
+    "speed_over_ground_out_of_range": "row dropped",
+    "position_out_of_range": "row dropped",
+    "fix_contradicts_dead_reckoning": "row dropped (farther from dead reckoning than any drift)",
+    "ping_outside_ins": "row dropped (no INS record to dead-reckon it)",
+    "ping_outside_depth": "kept, without a depth measurement",
+    "ping_outside_velocimeter": "kept, without a velocimeter measurement",
     "index_out_of_range": "row dropped",
     "duplicate_timestamp": "row dropped (the first row with that time is kept)",
     "backwards_timestamp": "row dropped (fewest rows dropped to restore time order)",
@@ -118,6 +125,26 @@ class ScreeningConfig:
         casts of one region spread by up to about 8 m/s at 50 m in the SAB
         scenario (and the seed's own outdated cast by 7 m/s), so only a
         difference well beyond ocean variability is called a contradiction.
+    max_depth_m : float
+        Depth-sensor and cast depths below this (m) are out of range
+        [11,000: the deepest ocean].
+    max_speed_mps : float
+        INS velocities (each axis and horizontally) above this (m/s) are
+        out of range [30: 58 knots, beyond any submarine or UUV].
+    max_offset_m : float
+        NAV fix positions farther than this from the log's origin (m) are
+        out of range [5e6].
+    max_drift_mps : float
+        A NAV fix contradicts dead reckoning when it is farther from the
+        previous kept fix carried forward by the INS than ``max_drift_mps``
+        times the time between them plus ``fix_gate_sigmas`` times the two
+        fixes' combined σ [0.5: 1 knot of uncorrected INS drift, far beyond
+        a navigation-grade INS's ≈ 1 nmi/h].
+    fix_gate_sigmas : float
+        See ``max_drift_mps`` [6].
+    coverage_tolerance_intervals : float
+        A ping more than this many of a table's sample intervals before its
+        first or after its last sample is outside it [2].
     max_examples : int
         Examples kept per fault type [5].
     """
@@ -129,6 +156,12 @@ class ScreeningConfig:
     track_gate_sigmas: float | None = 6.0
     track_window_pings: int = 4
     cast_velocimeter_tolerance_mps: float = 15.0
+    max_depth_m: float = 11_000.0
+    max_speed_mps: float = 30.0
+    max_offset_m: float = 5.0e6
+    max_drift_mps: float = 0.5
+    fix_gate_sigmas: float = 6.0
+    coverage_tolerance_intervals: float = COVERAGE_TOLERANCE_INTERVALS
     max_examples: int = 5
 
 
@@ -325,8 +358,21 @@ class _Screen:
             speed = c[table]["speed_mps"]
             bad = (speed < MIN_SPEED_MPS) | (speed > MAX_SPEED_MPS)
             self.drop("speed_out_of_range", table, bad, "speed_mps")
-        self.drop("depth_out_of_range", "depth", c["depth"]["depth_m"] < cfg.min_depth_m, "depth_m")
-        self.drop("depth_out_of_range", "cast_nodes", c["cast_nodes"]["depth_m"] < 0.0, "depth_m")
+        depth = c["depth"]["depth_m"]
+        bad = (depth < cfg.min_depth_m) | (depth > cfg.max_depth_m)
+        self.drop("depth_out_of_range", "depth", bad, "depth_m")
+        depth = c["cast_nodes"]["depth_m"]
+        bad = (depth < 0.0) | (depth > cfg.max_depth_m)
+        self.drop("depth_out_of_range", "cast_nodes", bad, "depth_m")
+        ins = c["ins"]
+        horizontal = np.hypot(ins["velocity_east_mps"], ins["velocity_north_mps"])
+        for name in ("velocity_east_mps", "velocity_north_mps", "velocity_down_mps"):
+            with np.errstate(invalid="ignore"):
+                bad = (np.abs(ins[name]) > cfg.max_speed_mps) | (horizontal > cfg.max_speed_mps)
+            self.drop("speed_over_ground_out_of_range", "ins", bad, name)
+        for name in ("east_m", "north_m"):
+            bad = np.abs(c["navfix"][name]) > cfg.max_offset_m
+            self.drop("position_out_of_range", "navfix", bad, name)
         n_pings, n_casts = len(log.pings), len(log.casts)
         for table in _RETURNS:
             index = c[table]["ping_index"]
@@ -447,6 +493,67 @@ class _Screen:
                 culprit[rows[out]] = name
         for name in ("two_way_time_s", "elevation_rad", "bearing_rad"):
             self.drop("track_outlier", "detections", bad & (culprit == name), name)
+
+    def fixes_vs_dead_reckoning(self) -> None:
+        """Drop fixes farther from the INS-carried previous fix than any drift explains.
+
+        Fixes are taken in time order; each is compared with the previous
+        kept one carried forward by the logged INS velocity (trapezoid rule).
+        The first fix is the anchor and is never dropped here.
+        """
+        cfg = self.config
+        ins, nav = self.columns["ins"], self.columns["navfix"]
+        keep_ins = self.keep["ins"]
+        t_ins = ins["time_s"][keep_ins]
+        if t_ins.size < 2:
+            return
+        ve = VelocityIntegral.of(t_ins, ins["velocity_east_mps"][keep_ins])
+        vn = VelocityIntegral.of(t_ins, ins["velocity_north_mps"][keep_ins])
+        rows = np.flatnonzero(self.keep["navfix"])
+        rows = rows[np.argsort(nav["time_s"][rows], kind="stable")]
+        bad = np.zeros(self.keep["navfix"].size, dtype=bool)
+        distance = np.zeros(bad.size)
+        last = None
+        for row in rows:
+            if last is None:
+                last = row
+                continue
+            t0, t1 = nav["time_s"][last], nav["time_s"][row]
+            e = nav["east_m"][last] + ve.between(t0, t1)
+            n = nav["north_m"][last] + vn.between(t0, t1)
+            miss = float(np.hypot(nav["east_m"][row] - e, nav["north_m"][row] - n))
+            sigma = float(np.hypot(nav["sigma_m"][row], nav["sigma_m"][last]))
+            if miss > cfg.max_drift_mps * abs(t1 - t0) + cfg.fix_gate_sigmas * sigma:
+                bad[row] = True
+                distance[row] = miss
+                continue
+            last = row
+        self.drop(
+            "fix_contradicts_dead_reckoning",
+            "navfix",
+            bad,
+            "distance_from_dead_reckoning_m",
+            values=distance,
+        )
+
+    def ping_coverage(self) -> None:
+        """Pings outside the INS record are dropped; outside depth or velocimeter, reported."""
+        tol = self.config.coverage_tolerance_intervals
+        t_ping = self.columns["pings"]["time_s"]
+        for table, fault in (
+            ("ins", "ping_outside_ins"),
+            ("depth", "ping_outside_depth"),
+            ("velocimeter", "ping_outside_velocimeter"),
+        ):
+            t = self.columns[table]["time_s"][self.keep[table]]
+            if t.size == 0:
+                continue  # a missing table is not a coverage fault (depth/velocimeter optional)
+            outside = ~covered(t_ping, t, tol)
+            if table == "ins":
+                self.drop(fault, "pings", outside, "time_s")
+            else:
+                rows = np.flatnonzero(self.keep["pings"] & outside)
+                self.report.add(fault, "pings", rows, "time_s", t_ping[rows])
 
     def ins_gaps(self) -> None:
         t = self.columns["ins"]["time_s"][self.keep["ins"]]
@@ -627,6 +734,8 @@ def screen(
     state.ping_order()
     state.track_outliers()
     state.ins_gaps()
+    state.fixes_vs_dead_reckoning()
+    state.ping_coverage()
     state.casts_vs_velocimeter()
     state.orphans()
     clean = state.clean_log()

@@ -346,9 +346,12 @@ class AbeModel:
             ll += self._update(state, nu, H, np.eye(2) * fix.sigma_m**2)[1]
             self.counts["nav_fixes_applied"] += int(record)
         if ping.fixes and cfg.fixes.resets_bias:
-                H = np.zeros((2, n))
-                H[0, 6] = H[1, 7] = 1.0
-                self._update(state, -state.x[BIAS], H, np.eye(2) * 1e-8)
+            # β = 0 at the fix, random-walked since (the nearest fix of the ping).
+            nearest = min(ping.fixes, key=lambda f: abs(f.lead_s))
+            H = np.zeros((2, n))
+            H[0, 6] = H[1, 7] = 1.0
+            var = nearest.reset_sigma_mps(self.noise, 1e-4) ** 2
+            self._update(state, -state.x[BIAS], H, np.eye(2) * var)
         return ll
 
     # -- sonar ------------------------------------------------------------------

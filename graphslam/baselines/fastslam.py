@@ -389,13 +389,25 @@ class FastSlam:
             # -- motion ---------------------------------------------------------------
             motion_var = np.zeros(2)
             if k == 0:
-                e0 = float(np.interp(ping.time_s, log.navfix.time_s, log.navfix.east_m))
-                n0 = float(np.interp(ping.time_s, log.navfix.time_s, log.navfix.north_m))
-                s0 = float(log.navfix.sigma_m[0])
-                parts.xy = np.array([e0, n0]) + s0 * rng.standard_normal((n, 2))
-                parts.bias = cfg.initial_bias_sigma_mps * rng.standard_normal((n, 2))
-                if any(f.row == 0 for f in ping.fixes) and cfg.fixes.resets_bias:
+                first = next((f for f in ping.fixes if f.row == 0), None)
+                if first is None:
+                    e0 = float(np.interp(ping.time_s, log.navfix.time_s, log.navfix.east_m))
+                    n0 = float(np.interp(ping.time_s, log.navfix.time_s, log.navfix.north_m))
+                    start, s0, lead = np.array([e0, n0]), float(log.navfix.sigma_m[0]), 0.0
+                    sigma_b = cfg.initial_bias_sigma_mps
+                else:
+                    # The first fix carried to the ping: xy + β lead = fix + offset.
+                    start, s0, lead = first.position_m, first.sigma_m, first.lead_s
+                    sigma_b = (
+                        first.reset_sigma_mps(noise, 0.0)
+                        if cfg.fixes.resets_bias
+                        else cfg.initial_bias_sigma_mps
+                    )
+                spread = s0 * rng.standard_normal((n, 2))
+                parts.bias = sigma_b * rng.standard_normal((n, 2))
+                if first is not None and cfg.fixes.resets_bias and lead == 0.0:
                     parts.bias[:] = 0.0
+                parts.xy = start - parts.bias * lead + spread
             else:
                 dt = ping.dt_s
                 sig = noise.displacement_sigmas(dt, ping.ins_sample_interval_s)
@@ -547,7 +559,10 @@ class FastSlam:
                 d = parts.xy + parts.bias * fix.lead_s - fix.position_m
                 parts.log_w += -0.5 * np.sum(d * d, axis=1) / fix.sigma_m**2
             if fixes and cfg.fixes.resets_bias:
-                parts.bias[:] = 0.0
+                # β = 0 at the fix, random-walked since (the nearest fix of the ping).
+                nearest = min(fixes, key=lambda f: abs(f.lead_s))
+                sigma_b = nearest.reset_sigma_mps(noise, 0.0)
+                parts.bias = sigma_b * rng.standard_normal((n, 2)) if sigma_b else 0.0 * parts.bias
             # -- prune unconfirmed contacts started from unlabelled detections -------
             if parts.active.size:
                 unl = np.array(unlabelled_slot, dtype=bool)[None, :]

@@ -14,9 +14,11 @@ comparison runs on the same measurements taken by the same rules:
   interpolated across a gap, so its error no longer averages out:
   docs/faults.md). Heading: the unwrapped INS heading, interpolated.
 - **Depth sensor, velocimeter.** Interpolated at the ping time; NaN when the
-  log has no such table.
+  log has no such table or the ping lies outside its record by more than
+  two sample intervals (:func:`covered`; screening reports such pings).
 - **NAV fixes.** Each fix belongs to exactly one ping: the one nearest to it
-  in time (the earlier on a tie), and only if within ``fix_window_s``. A
+  in time (the earlier on a tie), and only if within ``fix_window_s``
+  (except the earliest fix, which always anchors the first ping). A
   fix taken between pings is carried to its ping through the INS:
   position at the ping = fix + ∫ v dt − β (t_k − t_fix), so a consumer
   applies ``X_k[:2] + β lead_s = fix + ins_offset_m`` with the fix's σ grown
@@ -58,6 +60,24 @@ FIGURES = (
 )
 # An INS gap: the longest interval between samples when it exceeds this many nominal ones.
 INS_GAP_FACTOR = 2.5
+# A time more than this many sample intervals outside a table is not covered by it.
+COVERAGE_TOLERANCE_INTERVALS = 2.0
+
+
+def covered(time_s, table_time_s, tolerance_intervals: float = COVERAGE_TOLERANCE_INTERVALS):
+    """Whether each time lies within a sampled table, give or take a few sample intervals.
+
+    >>> covered([-5.0, 0.0, 9.5, 13.0], [0.0, 1.0, 2.0, 10.0])
+    array([False,  True,  True, False])
+    """
+    t = np.asarray(time_s, dtype=float)
+    table = np.asarray(table_time_s, dtype=float)
+    if table.size == 0:
+        return np.zeros(t.shape, dtype=bool)
+    step = float(np.median(np.diff(table))) if table.size > 1 else 0.0
+    return (t >= table[0] - tolerance_intervals * step) & (
+        t <= table[-1] + tolerance_intervals * step
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -226,6 +246,11 @@ class FixSample:
     ins_offset_m: np.ndarray
     sigma_m: float
 
+    def reset_sigma_mps(self, figures: SensorFigures, floor_mps: float) -> float:
+        """1σ of β at the ping after this fix reset it: the bias random walk since the fix."""
+        walk = figures.bias_random_walk_mps_per_sqrt_s * math.sqrt(abs(self.lead_s))
+        return float(math.hypot(floor_mps, walk))
+
     @property
     def position_m(self) -> np.ndarray:
         """The fix carried to the ping time, before the bias correction (east, north)."""
@@ -348,9 +373,14 @@ def fix_assignment(
     """The ping each NAV fix belongs to (−1: none within the window).
 
     The nearest ping in time, the earlier on a tie, if within ``fix_window_s``.
+    The earliest fix anchors the track: when it is within no ping's window
+    it belongs to the first ping all the same (carried there through the
+    INS, its σ grown with the time between them).
 
     >>> fix_assignment(np.array([0.0, 8.4, 8.25, 30.0]), np.array([0.0, 7.5, 9.0]), 1.0)
     array([ 0,  2,  1, -1])
+    >>> fix_assignment(np.array([-5.0, 30.0]), np.array([0.0, 7.5, 9.0]), 1.0)
+    array([ 0, -1])
     """
     fix_time_s = np.asarray(fix_time_s, dtype=float)
     ping_time_s = np.asarray(ping_time_s, dtype=float)
@@ -362,7 +392,12 @@ def fix_assignment(
     d_right = np.abs(ping_time_s[right] - fix_time_s)
     nearest = np.where(d_left <= d_right, left, right)
     gap = np.abs(ping_time_s[nearest] - fix_time_s)
-    return np.where(gap <= fix_window_s, nearest, -1).astype(int)
+    owner = np.where(gap <= fix_window_s, nearest, -1).astype(int)
+    if owner.size:
+        first = int(np.argmin(fix_time_s))
+        if owner[first] < 0:
+            owner[first] = 0
+    return owner
 
 
 class PingStream:
@@ -450,11 +485,8 @@ class PingStream:
                 np.searchsorted(t_ins, t_prev, side="right"), np.searchsorted(t_ins, t, "right")
             )
             interval = self.sample_interval(t_prev, t)
-        depth = (
-            float(np.interp(t, log.depth.time_s, log.depth.depth_m)) if len(log.depth) else math.nan
-        )
-        vel = log.velocimeter
-        speed = float(np.interp(t, vel.time_s, vel.speed_mps)) if len(vel) else math.nan
+        depth = self._sample(t, log.depth.time_s, log.depth.depth_m)
+        speed = self._sample(t, log.velocimeter.time_s, log.velocimeter.speed_mps)
         heading = self.heading_at(t)
         det = log.detections
         rows = self._det_rows[k]
@@ -475,6 +507,13 @@ class PingStream:
             detection_id=np.asarray(det.detection_id[rows], dtype=int),
             fan_rows=self._fan_rows[k],
         )
+
+    @staticmethod
+    def _sample(t: float, times: np.ndarray, values: np.ndarray) -> float:
+        """A sensor interpolated at ``t``; NaN outside its record (:func:`covered`)."""
+        if not covered(t, times):
+            return math.nan
+        return float(np.interp(t, times, values))
 
     def _fix(self, i: int, t_ping: float) -> FixSample:
         nav = self.log.navfix
