@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml
 # The main job: simulate the default scenario (the seed's section 4.1), run
 # dead reckoning, the smoother (online iSAM2, fixed lag, batch) and the seed's
 # estimators (ABE EKF, IMM, FastSLAM) on the same log, write products and metrics.
+# --force: out/run is this target's own folder; rerunning replaces the last run.
 run: $(STAMP)
-	$(BIN)/graphslam run --out out/run --method dead-reckoning,isam2,fixed-lag,batch,abe-ekf,imm,fastslam
+	$(BIN)/graphslam run --out out/run --force --method dead-reckoning,isam2,fixed-lag,batch,abe-ekf,imm,fastslam
 
 # The seed's SSP-mismatch demonstration (section 3.3, Fig. 8).
 demo: $(STAMP)
