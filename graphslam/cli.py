@@ -309,9 +309,11 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from graphslam.missionlog import write_log
     from graphslam.scenarios.config import load_scenario
+    from graphslam.studies.progress import stage
 
     scenario = load_scenario(args.scenario)
-    log = scenario.simulate(seed=args.seed)
+    with stage(_progress, "simulate"):
+        log = scenario.simulate(seed=args.seed)
     path = write_log(log, args.out)
     n_ping = len(log.pings)
     duration = float(log.ins.time_s[-1] - log.ins.time_s[0]) if len(log.ins) else 0.0
