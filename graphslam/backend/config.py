@@ -44,7 +44,16 @@ from graphslam.validation import check_choice, check_config, check_flags
 # at 100 m, 0.03 σ of the two-way time); every update moves the whole track a
 # little, so a tighter pose threshold relinearizes more poses each ping the longer
 # the mission (0.2 m: 40 variables per update at ping 50, 180 at ping 350).
-RELINEARIZE_THRESHOLDS = (("x", 1.0), ("l", 0.5), ("s", 0.2), ("a", 0.05), ("b", 1.0))
+# The EOF coefficients touch every acoustic, velocimeter and seabed factor of
+# their epoch, so each of their relinearizations re-evaluates all of them (the
+# seabed factors re-invert their returns by ray tracing): at 0.05 m/s plain
+# iSAM2 relinearized them nearly every update, the update time grew with the
+# mission and the seed-5.2-revisit run took 47x the batch smoother. These
+# factors are close to linear in the coefficients (the eigenray's path, and so
+# its Jacobian, moves little for a 2 m/s change), so 2 m/s: on the first 120
+# pings of seed-5.2-revisit (seed 1) 133 -> 31 s, 5.4 -> 1.2x batch, with the
+# same position, contact depth and SSP errors (benchmarks/bench_online.py).
+RELINEARIZE_THRESHOLDS = (("x", 1.0), ("l", 0.5), ("s", 0.2), ("a", 2.0), ("b", 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -167,7 +176,8 @@ class Isam2Config:
         form), or per variable kind, ``(("x", 0.2), ...)`` by the key letters
         of :mod:`graphslam.factors.keys` in their units (seabed slopes: the
         depth threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`:
-        1 m for positions, 0.5 m for contacts]. A uniform 0.01 relinearized
+        1 m for positions, 0.5 m for contacts, 0.2 m for seabed patches,
+        2 m/s for EOF coefficients]. A uniform 0.01 relinearized
         nearly every acoustic factor at every ping; 0.2 m for positions and
         contacts still let the count grow with the mission.
     factorization : str
