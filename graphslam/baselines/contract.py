@@ -171,6 +171,9 @@ class Method:
     config_type: type
     summary: str
     online: bool
+    #: The compiled kernel groups it calls (graphslam.acoustics._fastray.KERNEL_GROUPS),
+    #: compiled before any of its clocks start (graphslam.studies.kernels).
+    kernels: tuple[str, ...] = ()
 
 
 METHODS: Mapping[str, Method] = MappingProxyType(
@@ -183,22 +186,55 @@ METHODS: Mapping[str, Method] = MappingProxyType(
                 DeadReckoningConfig,
                 "unaided INS from the first fix (the baseline to beat)",
                 False,
+                (),
             ),
-            Method("isam2", Smoother, SmootherConfig, "online factor graph, iSAM2 per ping", True),
+            Method(
+                "isam2",
+                Smoother,
+                SmootherConfig,
+                "online factor graph, iSAM2 per ping",
+                True,
+                ("fls", "invert"),
+            ),
             Method(
                 "fixed-lag",
                 FixedLagSmoother,
                 SmootherConfig,
                 f"online factor graph over a sliding window ({FIXED_LAG_S:g} s)",
                 True,
+                ("fls", "invert"),
             ),
             Method(
-                "batch", BatchSmoother, SmootherConfig, "offline factor graph, whole log", False
+                "batch",
+                BatchSmoother,
+                SmootherConfig,
+                "offline factor graph, whole log",
+                False,
+                ("fls", "fls_many", "invert"),
             ),
-            Method("abe-ekf", AbeEkf, EkfConfig, "the seed's Adaptive Bathymetric Estimator", True),
-            Method("imm", Imm, ImmConfig, "the seed's IMM (straight, left and right turns)", True),
             Method(
-                "fastslam", FastSlam, FastSlamConfig, "the seed's FastSLAM particle filter", True
+                "abe-ekf",
+                AbeEkf,
+                EkfConfig,
+                "the seed's Adaptive Bathymetric Estimator",
+                True,
+                ("fls",),
+            ),
+            Method(
+                "imm",
+                Imm,
+                ImmConfig,
+                "the seed's IMM (straight, left and right turns)",
+                True,
+                ("fls",),
+            ),
+            Method(
+                "fastslam",
+                FastSlam,
+                FastSlamConfig,
+                "the seed's FastSLAM particle filter",
+                True,
+                ("fls",),
             ),
         )
     }

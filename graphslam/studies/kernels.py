@@ -10,9 +10,10 @@ and reports that time on its own; :class:`CompileWatch` tells afterwards
 whether anything still compiled while a method was timed, so that such a
 latency is flagged rather than shown as the solver's.
 
-Which kernels a method uses is recorded here (:data:`KERNELS_BY_METHOD`),
-from the entry points the estimators call; an unknown method gets all of
-the estimators' kernels.
+Which kernels a method uses is recorded in the estimator registry
+(``graphslam.baselines.contract.Method.kernels``, gathered in
+:data:`KERNELS_BY_METHOD`), from the entry points the estimators call; an
+unknown method gets all of the estimators' kernels.
 """
 
 from __future__ import annotations
@@ -21,19 +22,13 @@ import logging
 from collections.abc import Iterable
 
 from graphslam.acoustics import _fastray
+from graphslam.baselines.contract import METHODS
 
 log_ = logging.getLogger(__name__)
 
-#: Kernel groups (:data:`graphslam.acoustics._fastray.KERNEL_GROUPS`) each method calls.
-KERNELS_BY_METHOD = {
-    "dead-reckoning": (),
-    "isam2": ("fls", "invert"),
-    "fixed-lag": ("fls", "invert"),
-    "batch": ("fls", "fls_many", "invert"),
-    "abe-ekf": ("fls",),
-    "imm": ("fls",),
-    "fastslam": ("fls",),
-}
+#: Kernel groups (:data:`graphslam.acoustics._fastray.KERNEL_GROUPS`) each method calls,
+#: from the estimator registry (``Method.kernels``).
+KERNELS_BY_METHOD = {name: method.kernels for name, method in METHODS.items()}
 
 
 def kernel_groups(methods: Iterable[str]) -> tuple[str, ...]:
