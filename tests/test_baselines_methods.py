@@ -7,14 +7,27 @@ against N·w) or with the truth of a simulated preset.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 from test_graph import TOML as GRAPH_TOML
 
-from graphslam.backend.config import with_options
+from graphslam.acoustics import SoundSpeedProfile
+from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.model import (
+    FlsArrival,
+    SspModel,
+    acoustic_error,
+    representation_covariance,
+)
+from graphslam.backend.config import SspModelConfig, with_options
+from graphslam.backend.contact_start import inversion_candidates, start_point
 from graphslam.backend.dead_reckoning import dead_reckoning_estimate
-from graphslam.baselines.common import joseph_update
+from graphslam.backend.metrics import anees_bounds, nees
+from graphslam.backend.screening import screen
+from graphslam.baselines.common import acoustic_errors, joseph_update, ssp_model
 from graphslam.baselines.ekf import (
     N_PLATFORM,
     AbeEkf,
@@ -26,8 +39,11 @@ from graphslam.baselines.ekf import (
 from graphslam.baselines.fastslam import (
     FastSlam,
     FastSlamConfig,
+    _Particles,
+    consider_update,
     effective_sample_size,
     low_variance_resample,
+    mixture_moments,
     normalize_log_weights,
     proposal_update,
 )
@@ -492,3 +508,318 @@ def test_tentative_contacts_confirm_on_the_second_hit_and_forget_stale_ones():
     assert len(t.items) == 1
     assert t.hit(9, np.array([505.0, 0.0, 100.0])) is None  # the first went stale: starts anew
     assert len(t.items) == 1
+
+
+# ---------------------------------------------------------------------------
+# FastSLAM reports its particle mixture
+# ---------------------------------------------------------------------------
+
+
+def test_mixture_moments_of_a_known_particle_set():
+    """Σ w_i μ_i and Σ w_i (P_i + (μ_i − μ̄)(μ_i − μ̄)ᵀ), against the sums written out."""
+    rng = np.random.default_rng(11)
+    w = np.array([0.5, 0.3, 0.2])
+    means = rng.normal(0.0, 10.0, (3, 3))
+    covs = np.array([_random_spd(rng, 3) for _ in range(3)])
+    mean, cov = mixture_moments(w, means, covs)
+    expected_mean = 0.5 * means[0] + 0.3 * means[1] + 0.2 * means[2]
+    expected_cov = sum(
+        w[i] * (covs[i] + np.outer(means[i] - expected_mean, means[i] - expected_mean))
+        for i in range(3)
+    )
+    assert_allclose(mean, expected_mean, rtol=1e-14)
+    assert_allclose(cov, expected_cov, rtol=1e-12)
+    # Equal weights at 0 and 2 with variances 1 and 3: mean 1, variance 2 + 1.
+    m, P = mixture_moments([0.5, 0.5], [[0.0], [2.0]], [[[1.0]], [[3.0]]])
+    assert_allclose([m[0], P[0, 0]], [1.0, 3.0], rtol=1e-15)
+    # Point masses: the cloud's own spread.
+    m, P = mixture_moments([0.25, 0.75], [[0.0, 0.0], [4.0, 0.0]])
+    assert_allclose(P, [[3.0, 0.0], [0.0, 0.0]], rtol=1e-15)
+
+
+def test_fastslam_contact_is_the_mixture_over_the_particles_that_hold_it():
+    """Three particles, two holding the contact: its mean and covariance are the moments of
+    their mixture (weights renormalised), each particle's contact covariance and the
+    covariance of its path-and-map offset included — not one particle's covariance."""
+    parts = _Particles(3)
+    parts.add_slot()
+    parts.cm[:, 0] = [[100.0, 0.0, 200.0], [104.0, 2.0, 190.0], [50.0, 50.0, 50.0]]
+    parts.cP[:, 0] = [np.diag([4.0, 1.0, 25.0]), np.diag([9.0, 4.0, 16.0]), np.eye(3)]
+    parts.active[:, 0] = [True, True, False]
+    parts.hits[:, 0] = 5
+    parts.g_mean = np.array([[1.0, -1.0], [3.0, 1.0], [0.0, 0.0]])
+    parts.g_cov = np.diag([4.0, 9.0])
+    w = np.array([0.2, 0.6, 0.2])
+    ids, mean, cov = FastSlam._contacts(parts, w, [7], [False], FastSlamConfig())
+    assert ids.tolist() == [7]
+    # By hand: weights 0.25 and 0.75; absolute means (101, -1, 200) and (107, 3, 190).
+    m0, m1 = np.array([101.0, -1.0, 200.0]), np.array([107.0, 3.0, 190.0])
+    expected_mean = 0.25 * m0 + 0.75 * m1
+    offset = np.diag([4.0, 9.0, 0.0])
+    expected_cov = 0.25 * (np.diag([4.0, 1.0, 25.0]) + offset) + 0.75 * (
+        np.diag([9.0, 4.0, 16.0]) + offset
+    )
+    for m in (m0, m1):
+        weight = 0.25 if m is m0 else 0.75
+        expected_cov = expected_cov + weight * np.outer(m - expected_mean, m - expected_mean)
+    assert_allclose(mean[0], expected_mean, rtol=1e-14)
+    assert_allclose(cov[0], expected_cov, rtol=1e-12)
+    assert cov[0][2, 2] > max(25.0, 16.0)  # wider than either particle's own
+
+
+# test_graph's uniform summer world run for 90 s (61 pings, 2 contacts ahead), its casts
+# the true profile: FastSLAM's consistency apart from any SSP error.
+UNIFORM_90S = GRAPH_TOML.replace("duration_s = 21.0", "duration_s = 90.0").replace(
+    "false_alarm_rate_per_ping = 0.0",
+    "false_alarm_rate_per_ping = 0.0\nfan_n_bearings = 0\nfan_n_ranges = 0",
+)
+
+
+@pytest.fixture(scope="module")
+def uniform_fastslam():
+    """FastSLAM (100 particles, the default) on six seeds of the uniform world, with the
+    true profile, β not reset by the fix and its prior 0.2 m/s (18 m of drift over the run
+    for the particles to carry)."""
+    scenario = parse_scenario(UNIFORM_90S, source="uniform-90s.toml")
+    runs = []
+    for seed in range(1, 7):
+        log = scenario.simulate(seed=seed)
+        config = with_options(
+            FastSlamConfig(),
+            seed=seed,
+            fixed_profile=True,
+            fix_resets_bias=False,
+            initial_bias_sigma_mps=0.2,
+        )
+        runs.append((log, FastSlam(config).estimate(log)))
+    return runs
+
+
+def test_fastslam_position_and_contact_anees_inside_chi2_bounds(uniform_fastslam):
+    """Over six seeds the position ANEES (all pings) and the contact ANEES lie inside their
+    95 % χ² intervals (measured 0.92 in [0.46, 1.75] and 1.34 in [0.59, 1.51]). Sampled, the
+    start fix's uncertainty is lost to resampling within a few pings (every particle then
+    descends from one or two of the first): on these logs the position ANEES was 5,422 and
+    the contact ANEES 31,113 over ten seeds (30 particles)."""
+    pos, contacts = [], []
+    for log, est in uniform_fastslam:
+        err = est.position_m - _true_track(log, est.time_s)
+        pos.append(nees(err, est.position_cov_m2) / 3.0)
+        truth = log.truth.contacts
+        where = {int(c): i for i, c in enumerate(truth.contact_id)}
+        assert sorted(est.contact_id.tolist()) == [0, 1]
+        for j, cid in enumerate(est.contact_id):
+            i = where[int(cid)]
+            e = est.contact_m[j] - [truth.east_m[i], truth.north_m[i], truth.depth_m[i]]
+            contacts.append(float(nees(e[None], est.contact_cov_m2[j][None])[0]) / 3.0)
+    lo, hi = anees_bounds(len(pos), 3)
+    assert lo < float(np.mean(pos)) < hi, (np.mean(pos), lo, hi)
+    lo, hi = anees_bounds(len(contacts), 3)
+    assert lo < float(np.mean(contacts)) < hi, (np.mean(contacts), lo, hi)
+
+
+def _true_track(log, t):
+    tr = log.truth.track
+    return np.stack(
+        [np.interp(t, tr.time_s, getattr(tr, c)) for c in ("east_m", "north_m", "depth_m")], 1
+    )
+
+
+def test_consider_update_equals_the_joint_update_marginal_with_a_held_back():
+    """The Schmidt update of a contact that shares the EOF coefficients a: its mean,
+    covariance and cross-covariance equal those of the Kalman update of the joint (L, a)
+    with the gain's a rows set to zero, computed here in the plain form."""
+    rng = np.random.default_rng(12)
+    m, k = 4, 2
+    P = np.array([_random_spd(rng, 3, 10.0) for _ in range(m)])
+    a_cov = _random_spd(rng, k)
+    C = 0.1 * rng.standard_normal((m, 3, k))
+    hl = rng.standard_normal((m, 3, 3))
+    ha = rng.standard_normal((m, 3, k))
+    R = np.array([_random_spd(rng, 3, 0.1) for _ in range(m)])
+    nu = rng.standard_normal((m, 3))
+    mean0 = rng.standard_normal((m, 3))
+    mean, P1, C1, ll, d2 = consider_update(mean0, P, C, nu, hl, ha, a_cov, R)
+    for i in range(m):
+        joint = np.block([[P[i], C[i]], [C[i].T, a_cov]])
+        H = np.hstack([hl[i], ha[i]])
+        S = H @ joint @ H.T + R[i]
+        K = joint @ H.T @ np.linalg.inv(S)
+        K[3:] = 0.0  # a is not updated
+        new = (np.eye(3 + k) - K @ H) @ joint @ (np.eye(3 + k) - K @ H).T + K @ R[i] @ K.T
+        assert_allclose(mean[i], mean0[i] + K[:3] @ nu[i], rtol=1e-10)
+        assert_allclose(P1[i], new[:3, :3], rtol=1e-9, atol=1e-12)
+        assert_allclose(C1[i], new[:3, 3:], rtol=1e-9, atol=1e-12)
+        assert d2[i] == pytest.approx(nu[i] @ np.linalg.solve(S, nu[i]), rel=1e-10)
+        # The optimal joint update gives the contact the same gain, hence the same P.
+        K_opt = joint @ H.T @ np.linalg.inv(S)
+        assert_allclose(K_opt[:3], K[:3], rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# One acoustic model and one contact start for every estimator
+# ---------------------------------------------------------------------------
+
+SUMMER = SoundSpeedProfile(
+    depth_m=[0, 10, 20, 30, 40, 60, 80, 100, 150, 200, 250],
+    speed_mps=[1540, 1539, 1535, 1525, 1515, 1508, 1504, 1502, 1500, 1499, 1499],
+)
+
+
+def _arrival(sonar, contact, elevation_hint_deg):
+    """The noise-free arrival from ``contact`` on the branch nearest the hint (DESIGN's
+    summer shelf-break profile), with the sonar's σ (0.2 ms, 0.3°)."""
+    pred = predict_fls(
+        SUMMER,
+        sonar_east_m=sonar[0],
+        sonar_north_m=sonar[1],
+        sonar_depth_m=sonar[2],
+        heading_rad=0.0,
+        contact_east_m=[contact[0]],
+        contact_north_m=[contact[1]],
+        contact_depth_m=[contact[2]],
+        elevation_hint_rad=[np.radians(elevation_hint_deg)],
+    )
+    return FlsArrival(
+        two_way_time_s=float(pred.two_way_time_s[0]),
+        elevation_rad=float(pred.elevation_rad[0]),
+        bearing_rad=float(pred.bearing_rad[0]),
+        sigma_time_s=2e-4,
+        sigma_elevation_rad=np.radians(0.3),
+        sigma_bearing_rad=np.radians(0.3),
+        heading_rad=0.0,
+    )
+
+
+def test_acoustic_errors_is_the_acoustic_factor_row_by_row(nav_log):
+    """The filters' bulk prediction equals acoustic_error (the smoother's factor) at each
+    point: same branch, residual and Jacobians, each ray bounded by its own contact — above
+    the surface and below the profile included."""
+    model = SspModel.fixed(SUMMER)
+    rng = np.random.default_rng(13)
+    arrival = _arrival((0.0, 0.0, 60.0), (0.0, 1852.0, 207.6), 5.58)
+    contacts = np.column_stack(
+        [rng.normal(0, 30, 120), 1852 + rng.normal(0, 30, 120), rng.uniform(-5, 270, 120)]
+    )
+    err, hs, hc, ha, _, ok = acoustic_errors(arrival, model, [0.0, 0.0, 60.0], contacts)
+    # and with an EOF basis and coefficients, the representation error as the factor's
+    eof = ssp_model(nav_log, SspModelConfig())[0]
+    coeff = 0.5 * np.sqrt(eof.basis.prior_variance)
+    sonar = np.array([-222240.0, 0.0, 50.0])
+    e_arr = dataclasses.replace(arrival, heading_rad=-0.5 * np.pi)
+    points = sonar + np.column_stack(
+        [-1850.0 + rng.normal(0, 20, 30), rng.normal(0, 20, 30), rng.uniform(100, 260, 30)]
+    )
+    points[:, 2] -= sonar[2]
+    eof_err, _, _, eof_ha, eof_extra, eof_ok = acoustic_errors(e_arr, eof, sonar, points, coeff)
+    assert eof_ok.sum() > 10
+    for i, point in enumerate(points):
+        e, _, _, h_a, good = acoustic_error(e_arr, eof, sonar, point, coeff)
+        assert good == eof_ok[i]
+        assert_allclose(eof_err[i], e, rtol=1e-9, atol=1e-12)
+        assert_allclose(eof_ha[i], h_a, rtol=1e-9, atol=1e-12)
+        if good:
+            expected = representation_covariance(e_arr, eof, sonar, point, coeff)
+            assert_allclose(eof_extra[i], expected, rtol=1e-9, atol=1e-18)
+    assert 60 < ok.sum() < 120  # some points have no eigenray (above the surface, shadow)
+    for i, point in enumerate(contacts):
+        e, s_, c_, _, good = acoustic_error(arrival, model, [0.0, 0.0, 60.0], point)
+        assert good == ok[i]
+        assert_allclose(err[i], e, rtol=1e-9, atol=1e-12)
+        assert_allclose(hs[i], s_, rtol=1e-9, atol=1e-12)
+        assert_allclose(hc[i], c_, rtol=1e-9, atol=1e-12)
+
+
+def test_start_point_takes_the_inversion_that_fits_every_stored_detection():
+    """Two detections 3.75 m apart of a contact 1852 m ahead at 207.6 m, on the branch
+    launched 11.5° up that turns near the surface. Noise-free, the latest one's inversion is
+    the contact. With 0.1° of elevation error the latest one's inversion lands 117 m too
+    shallow (a grazing ray); the earlier one's fits both within their noise, and starts."""
+    model = SspModel.fixed(SUMMER)
+    contact = np.array([0.0, 1852.0, 207.6])
+    sonars = [np.array([0.0, -3.75, 60.0]), np.array([0.0, 0.0, 60.0])]
+    hits = [(s, _arrival(s, contact, 11.52)) for s in sonars]
+    assert np.degrees(hits[1][1].elevation_rad) == pytest.approx(11.52, abs=0.01)
+    assert_allclose(start_point(model, None, hits), contact, atol=1e-6)
+    latest = hits[1][1]
+    noisy = dataclasses.replace(latest, elevation_rad=latest.elevation_rad + np.radians(0.1))
+    own = inversion_candidates(model, None, sonars[1], noisy)
+    assert min(abs(p[2] - contact[2]) for p in own) > 100.0
+    assert_allclose(start_point(model, None, [hits[0], (sonars[1], noisy)]), contact, atol=1e-6)
+    with pytest.raises(ValueError, match="no detections"):
+        start_point(model, None, [])
+
+
+@pytest.fixture(scope="module")
+def upward_log():
+    """seed-4.1 with the sonar at 60 m (the DESIGN's summer shelf-break geometry): the
+    contact 207.6 m deep one mile ahead is seen only through rays launched 7-9° up that turn
+    near the surface; the profile in use is a cast 20 nmi back. Seed 3: inverted through
+    that profile the first return lands 170 m too shallow."""
+    text = (PRESET_DIR / "seed-4.1-nav-correction.toml").read_text()
+    text = text.replace("depth_m = 50.0", "depth_m = 60.0").replace("[sensors.fls]", NO_FAN)
+    return parse_scenario(text, source="seed-4.1-60m.toml").simulate(seed=3)
+
+
+@pytest.mark.parametrize(
+    "estimator",
+    [
+        pytest.param(lambda: AbeEkf(), id="abe-ekf"),
+        pytest.param(lambda: Imm(), id="imm"),
+        pytest.param(lambda: FastSlam(FastSlamConfig(seed=3)), id="fastslam"),
+    ],
+)
+def test_contact_seen_only_through_an_upward_turning_ray(upward_log, estimator):
+    """Started as the smoother starts it (after two pings, at the inversion that fits its
+    stored detections, weak prior, iterated update), the contact ends within 40 m and 3σ of
+    its true depth (measured: 23-29 m shallow, σ 9-19 m; the online smoother 19.9 m
+    shallow, σ 18.5 m). Started at its first inversion with that inversion's first-order
+    covariance, as before, the EKF and the IMM put it 359 m shallow (above the surface)
+    and FastSLAM 190 m shallow at 26σ."""
+    log = upward_log
+    assert set(log.truth.association.branch.tolist()) == {"up-1"}
+    est = estimator().estimate(log)
+    assert est.contact_id.tolist() == [0]
+    truth = log.truth.contacts
+    err = est.contact_m[0] - [truth.east_m[0], truth.north_m[0], truth.depth_m[0]]
+    sigma = np.sqrt(np.diag(est.contact_cov_m2[0]))
+    assert abs(err[2]) < 40.0, (err, sigma)
+    assert abs(err[2]) < 3.0 * sigma[2], (err, sigma)
+    # and the whole error inside the 99.9 % χ²(3) bound of its covariance
+    assert float(err @ np.linalg.solve(est.contact_cov_m2[0], err)) < 16.27, (err, sigma)
+
+
+@pytest.mark.parametrize(
+    "estimator",
+    [
+        pytest.param(lambda: AbeEkf(), id="abe-ekf"),
+        pytest.param(lambda: Imm(), id="imm"),
+        pytest.param(lambda: FastSlam(FastSlamConfig(n_particles=20, seed=1)), id="fastslam"),
+    ],
+)
+def test_filters_screen_the_log_and_report_faults_as_the_smoother(nav_log, estimator):
+    """A NaN INS velocity and an impossible elevation: each filter drops the rows the
+    smoother's screening drops, reports them under the same fault types in
+    ``info["faults"]``, and estimates exactly what it estimates on the screened log."""
+    log = nav_log
+    ins_col = log.ins.velocity_east_mps.copy()
+    ins_col[5] = np.nan
+    elev = log.detections.elevation_rad.copy()
+    elev[3] = 2.0  # beyond π/2
+    faulty = dataclasses.replace(
+        log,
+        ins=dataclasses.replace(log.ins, velocity_east_mps=ins_col),
+        detections=dataclasses.replace(log.detections, elevation_rad=elev),
+    )
+    screened, report = screen(faulty)
+    assert report.counts == {"non_finite": 1, "elevation_out_of_range": 1}
+    est = estimator().estimate(faulty)
+    faults = est.info["faults"]["faults"]
+    for fault, count in report.counts.items():
+        assert faults[fault]["count"] == count, (fault, faults)
+    assert faults["non_finite"]["examples"][0]["table"] == "ins"
+    assert faults["non_finite"]["examples"][0]["row"] == 5
+    assert np.all(np.isfinite(est.position_m))
+    again = estimator().estimate(screened)
+    assert_allclose(est.position_m, again.position_m, rtol=0, atol=1e-9)
+    assert_allclose(est.contact_m, again.contact_m, rtol=0, atol=1e-9)

@@ -1,34 +1,40 @@
-"""Pieces every baseline filter shares: the log read ping by ping, the SSP model, the updates.
+"""Pieces every baseline filter shares: the SSP model, the acoustic model in bulk, the updates.
 
-The ABE EKF, the IMM and FastSLAM read the mission log the same way the
-factor-graph builder does (:mod:`graphslam.backend.graph`): INS samples,
-the depth sensor and the velocimeter interpolated at the ping time, a NAV
-fix within ``fix_window_s`` of a ping, the ping's FLS detections. This
-module turns the log into a sequence of :class:`PingData` records, sets up
-the SSP / EOF model exactly as the smoother does
-(:func:`graphslam.backend.graph.build_ssp_model`), and holds the linear
-algebra of a Kalman update (Joseph form, NIS, Gaussian log-likelihood),
-the tentative-contact bookkeeping for detections without track ids, and
-the SSP products of an :class:`~graphslam.backend.estimate.Estimate`.
-The acoustic prediction itself is
-:func:`graphslam.acoustics.model.acoustic_error` /
-:func:`graphslam.acoustics.measurement.predict_fls` (one model for all
-estimators); estimating anything is the filters' business.
+The ABE EKF, the IMM and FastSLAM read the mission log as the smoother's
+builder does (:func:`graphslam.missionlog.pings.ping_stream`, after
+:func:`graphslam.backend.screening.screen`). This module sets up the SSP /
+EOF model exactly as the smoother does
+(:func:`graphslam.backend.ssp_model.build_ssp_model`), evaluates the
+acoustic factor's own prediction at many points at once
+(:func:`acoustic_errors`, row for row
+:func:`graphslam.acoustics.model.acoustic_error`: one model and one branch
+choice for all estimators), holds the linear algebra of a Kalman update
+(Joseph form, NIS, Gaussian log-likelihood), and makes the fault report
+and the SSP products of an :class:`~graphslam.backend.estimate.Estimate`.
+Where a contact starts is :mod:`graphslam.backend.contact_start`'s;
+estimating anything is the filters' business.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import fields
 
 import numpy as np
 
-from graphslam.acoustics.model import FlsArrival, SspModel
-from graphslam.acoustics.raytrace import invert
+from graphslam.acoustics.measurement import fls_many
+from graphslam.acoustics.model import (
+    FlsArrival,
+    SspModel,
+    acoustic_error,
+    representation_covariance,
+)
 from graphslam.backend.config import SspModelConfig
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.ssp_model import build_ssp_model
 from graphslam.missionlog import MissionLog
+from graphslam.units import wrap_pi
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -70,25 +76,146 @@ def profile_for(model: SspModel, coefficients, *depths):
     return ssp, jac
 
 
-def invert_arrival(model: SspModel, coefficients, sonar_depth_m: float, arrival: FlsArrival):
-    """Contact position offset (east, north, depth) from the sonar by the sonar's own inversion.
 
-    Returns an array (3,) whose first two entries are relative to the sonar's
-    horizontal position and whose last is the absolute depth, or None when
-    the ray does not reach (as ``GraphBuilder._initial_contact``).
+def acoustic_errors(
+    arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None, *, representation=True
+):
+    """:func:`~graphslam.acoustics.model.acoustic_error` of one arrival at M points at once.
+
+    Row i is ``acoustic_error(arrival, model, sonar[i], contact[i],
+    coefficients)`` — the smoother's acoustic factor: the eigenray on the
+    branch nearest the measured (τ, θ), rays no deeper than the deeper of
+    sonar and contact (a bottom contact), the profile continued at its last
+    speed below its last node — in one compiled call
+    (:func:`~graphslam.acoustics.measurement.fls_many`). Rows it cannot take
+    (a point above the profile, zero range), and every row of an arrival
+    whose sonar sits away from the reference point or moves during the
+    travel time, go through ``acoustic_error`` itself. A bottom limit shared
+    by all rows (the deepest contact's, as
+    :func:`~graphslam.acoustics.measurement.predict_fls` takes it) would let
+    rays pass under the shallower contacts and choose branches the factor
+    never sees.
+
+    Parameters
+    ----------
+    arrival : FlsArrival
+    model : SspModel
+    sonar : array_like, shape (M, 3) or (3,)
+    contact : array_like, shape (M, 3)
+    coefficients : ndarray, shape (k,), or None
+    representation : bool
+        Also return the EOF representation error's covariance in (τ, θ, φ)
+        [True].
+
+    Returns
+    -------
+    err : ndarray, shape (M, 3)
+        Predicted − measured (τ s, θ rad, φ rad wrapped); zero where not ``ok``.
+    h_sonar, h_contact : ndarray, shape (M, 3, 3)
+    h_coeff : ndarray, shape (M, 3, k)
+    representation_cov : ndarray, shape (M, 3, 3)
+        :func:`~graphslam.acoustics.model.representation_covariance` of each
+        row (zeros without a basis, without an eigenray, or when not asked).
+    ok : ndarray of bool, shape (M,)
+        An eigenray was found.
     """
-    ssp = model.profile(coefficients if model.n_coefficients else None)
-    r, z = invert(
-        ssp,
-        source_depth_m=float(np.clip(sonar_depth_m, ssp.top_m, ssp.bottom_m)),
-        two_way_time_s=arrival.two_way_time_s,
-        elevation_rad=arrival.elevation_rad,
-        reflect_surface=ssp.top_m == 0.0,
+    contact = np.asarray(contact, dtype=float).reshape(-1, 3)
+    m = contact.shape[0]
+    sonar = np.broadcast_to(np.asarray(sonar, dtype=float), (m, 3))
+    k = model.n_coefficients
+    extra = np.zeros((m, 3, 3))
+    want_extra = representation and model.basis is not None
+    ssp, z0, c0, speed_jac = model.nodes(coefficients)
+    deepest = float(np.max(np.maximum(sonar[:, 2], contact[:, 2]), initial=-np.inf))
+    if _offset_sonar(arrival):
+        up = np.full(m, -2)  # the factor's own path for every row
+        err, h_sonar, h_contact = np.zeros((m, 3)), np.zeros((m, 3, 3)), np.zeros((m, 3, 3))
+        h_coeff = np.zeros((m, 3, k))
+    else:
+        if deepest > z0[-1]:
+            z0 = np.append(z0, deepest + 1.0)
+            c0 = np.append(c0, c0[-1])
+            speed_jac = np.vstack([speed_jac, speed_jac[-1:]])
+        up, _, meas, h_sonar, h_contact, d_speed = fls_many(
+            z0[None, :],
+            c0[None, :],
+            np.array([z0.size]),
+            np.zeros(m, dtype=np.int64),
+            sonar,
+            arrival.heading_rad,
+            contact,
+            np.maximum(sonar[:, 2], contact[:, 2]),
+            arrival.elevation_rad,
+            arrival.two_way_time_s,
+            arrival.sigma_time_s,
+            arrival.sigma_elevation_rad,
+        )
+        measured = np.array([arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad])
+        err = meas - measured
+        err[:, 2] = wrap_pi(err[:, 2])
+        h_coeff = d_speed @ speed_jac if k else np.zeros((m, 3, 0))
+        if want_extra:
+            extra = representation_cov(model, d_speed)
+    ok = up >= 0
+    for i in np.flatnonzero(up == -2):
+        e, hs, hc, ha, good = acoustic_error(arrival, model, sonar[i], contact[i], coefficients)
+        err[i], h_sonar[i], h_contact[i], h_coeff[i], ok[i] = e, hs, hc, ha, good
+        if good and want_extra:
+            cov = representation_covariance(arrival, model, sonar[i], contact[i], coefficients)
+            extra[i] = 0.0 if cov is None else cov
+    bad = ~ok
+    err[bad], h_sonar[bad], h_contact[bad], h_coeff[bad], extra[bad] = 0.0, 0.0, 0.0, 0.0, 0.0
+    return err, h_sonar, h_contact, h_coeff, extra, ok
+
+
+def _offset_sonar(arrival) -> bool:
+    """Whether the arrival's sonar sits away from the reference point or moves (two legs)."""
+    for name in ("transmit_offset_m", "receive_offset_m"):
+        offset = getattr(arrival, name, None)
+        if offset is not None and any(float(v) != 0.0 for v in offset):
+            return True
+    return False
+
+
+def filter_faults(
+    report,
+    log: MissionLog,
+    *,
+    no_eigenray_rows=(),
+    rejected_rows=(),
+    rejected_nis=(),
+    n_unassociated: int = 0,
+    **unassociated_info,
+) -> dict:
+    """A filter's ``Estimate.info["faults"]``: the screening report plus what its run saw.
+
+    As the smoother's (:func:`graphslam.backend.screening.runtime_faults`),
+    in the same form (:meth:`~graphslam.backend.screening.FaultReport.as_dict`):
+    ``no_eigenray`` the detections (rows of ``log``, the screened log) that
+    no update could use for want of an eigenray at the estimate or whose
+    contact never started; ``outlier_rejected`` those whose NIS exceeded
+    the filter's ``outlier_nis`` (the filter's counterpart of the
+    smoother's Huber kernel, which down-weights instead); and
+    ``unassociated_detection`` the count of unlabelled detections in no
+    update, with ``unassociated_info`` beside it. Rows are reported as rows
+    of the log given to the screening. ``report`` is not changed.
+    """
+    out = copy.deepcopy(report)
+    det = log.detections
+    source = out.source_rows.get("detections", np.arange(len(det)))
+    rows = np.asarray(sorted(no_eigenray_rows), dtype=int)
+    out.add("no_eigenray", "detections", source[rows], "two_way_time_s", det.two_way_time_s[rows])
+    rows = np.asarray(rejected_rows, dtype=int)
+    out.add(
+        "outlier_rejected",
+        "detections",
+        source[rows],
+        "nis",
+        np.asarray(rejected_nis, dtype=float),
+        action="detection not used (NIS above the filter's outlier_nis)",
     )
-    if not (np.isfinite(r) and np.isfinite(z)):
-        return None
-    az = arrival.heading_rad + arrival.bearing_rad
-    return np.array([float(r) * math.sin(az), float(r) * math.cos(az), float(z)])
+    out.add_count("unassociated_detection", "detections", int(n_unassociated), **unassociated_info)
+    return out.as_dict()
 
 
 def measurement_cov(arrival: FlsArrival, sigma_heading_rad: float) -> np.ndarray:

@@ -7,20 +7,42 @@ One extended Kalman filter over the platform and its world at once:
 The platform moves at constant velocity (white acceleration noise), or, for
 the IMM's turn models, at a constant turn rate; β random-walks at the INS's
 figure; contacts are fixed; the coefficients start at their historical
-prior. Updates, in time order: every INS sample (v_meas = v + β), then at
-each ping the depth sensor, the velocimeter (c(z; a) at the array), a NAV
-fix (which resets β, as in the seed), and every FLS detection through the
-same ray-traced prediction and Jacobians as the smoother's acoustic factor
-(:func:`graphslam.acoustics.model.acoustic_error`). Covariance updates use the Joseph
-form; the NIS of every sonar update is reported. A contact enters the state
-when first seen, at its inversion through the current SSP, with the
-first-order covariance of that inversion (cross-covariances with the
-platform and the SSP included). Detections without track ids are gated to
-known contacts by Mahalanobis distance with the current covariance (χ²(3)
-99 %); unassociated ones start a contact after a second hit at one place.
+prior. The log is screened first, as the smoother's
+(:func:`graphslam.backend.screening.screen`; the report is
+``Estimate.info["faults"]``). Updates, in time order: every INS sample
+(v_meas = v + β), then at each ping the depth sensor, the velocimeter
+(c(z; a) at the array), a NAV fix (which resets β, as in the seed), and
+every FLS detection through the smoother's acoustic factor's prediction
+and Jacobians (:func:`graphslam.acoustics.model.acoustic_error`: the
+eigenray on the branch nearest the measurement). Covariance updates use
+the Joseph form; the NIS of every sonar update is reported.
+
+Contacts start as the smoother's do: a new contact waits
+``contact_init_delay_pings`` pings, then starts at
+:func:`graphslam.backend.contact_start.start_point` (the inversion, through
+the current SSP estimate, that fits all its stored detections best) with a
+weak prior, and every stored detection updates the augmented state at once
+by the iterated EKF (:meth:`AbeModel.iterated_update`, Gauss–Newton with
+step halving: the smoother's solve of the same problem). A contact whose
+detections stop updating it (no eigenray at the estimate, or rejected as
+outliers, ``restart_after_lost`` in a row) is marginalized out and starts
+again. Detections without track ids are gated to known contacts by
+Mahalanobis distance with the current covariance (χ²(3) 99 %); unassociated
+ones make tentative contacts confirmed by the shared rule
+(:mod:`graphslam.backend.association`).
+
+Consistency: an EKF linearizes each detection once, where the smoother
+relinearizes every factor as the estimate moves. Along turning rays, where
+the arrival changes with contact depth and profile by orders of magnitude
+over the prior's spread, one linearization can settle on the wrong side of
+the ray's turning depth with a confident covariance: on the seed-4.1
+geometry with the sonar at 60 m (contacts seen only by upward-launched,
+turning rays) one seed in ten ends 150 m shallow at 6σ
+(``tests/test_baselines_methods.py``). The restart and the iterated start
+reduce this; they cannot remove it.
 
 What it leaves to others: the measurement model (layer 1), the smoother's
-SSP set-up (:func:`graphslam.backend.graph.build_ssp_model`), metrics.
+SSP set-up (:func:`graphslam.backend.ssp_model.build_ssp_model`), metrics.
 """
 
 from __future__ import annotations
@@ -44,11 +66,14 @@ from graphslam.backend.association import (
     predict_known,
 )
 from graphslam.backend.config import FixConfig, SspModelConfig, check_parts
+from graphslam.backend.contact_start import start_point
 from graphslam.backend.estimate import Estimate
+from graphslam.backend.screening import screen
 from graphslam.baselines.common import (
     check_log,
     config_dict,
-    invert_arrival,
+    filter_faults,
+    gaussian_log_likelihood,
     joseph_update,
     measurement_cov,
     profile_for,
@@ -96,10 +121,19 @@ class EkfConfig:
         Random walk of each coefficient, a rate (m/s per √s) [0: a constant
         profile]. (The smoother's ``epochs.walk_sigma_mps`` is per epoch.)
     contact_prior_sigma_m : float
-        Fallback 1σ (m) of a new contact whose inversion has no usable
-        Jacobian [300].
+        1σ (m) of the weak prior around a new contact's start point, as the
+        smoother's [300]; the contact's stored detections then update it.
     outlier_nis : float or None
         Reject a sonar update whose NIS exceeds this [100]; None: accept all.
+    contact_init_delay_pings : int
+        A new contact waits this many pings after its first detection before
+        it starts, as the smoother's (``SmootherConfig.contact_init_delay_pings``) [2].
+    restart_after_lost : int or None
+        A contact whose last this many detections could not update it (no
+        eigenray at the estimate, or NIS above ``outlier_nis``) is
+        marginalized out and starts again from its next detections [3]: one
+        EKF step at a time cannot leave a wrong linearization, which the
+        smoother relinearizes. None: never.
     """
 
     ssp: SspModelConfig = field(default_factory=SspModelConfig)
@@ -114,6 +148,8 @@ class EkfConfig:
     eof_walk_mps_per_sqrt_s: float = 0.0
     contact_prior_sigma_m: float = 300.0
     outlier_nis: float | None = 100.0
+    contact_init_delay_pings: int = 2
+    restart_after_lost: int | None = 3
 
     def __post_init__(self) -> None:
         check_config(
@@ -128,6 +164,7 @@ class EkfConfig:
                 "outlier_nis",
             ),
             non_negative=("eof_walk_mps_per_sqrt_s",),
+            integer_min={"contact_init_delay_pings": 0, "restart_after_lost": 1},
         )
         check_parts(self)
         check_flags(self, "use_sonar")
@@ -221,7 +258,7 @@ class AbeModel:
     Shared by the EKF (one state) and the IMM (one state per manoeuvre model).
     """
 
-    def __init__(self, log: MissionLog, config: EkfConfig):
+    def __init__(self, log: MissionLog, config: EkfConfig, report=None):
         self.log = log
         self.config = config
         self.model, self.eof_group = ssp_model(
@@ -238,8 +275,39 @@ class AbeModel:
             "contacts_started_by_association": 0,
             "skipped_unlabelled_detections": 0,
             "nav_fixes_applied": 0,
+            "contacts_started": 0,
+            "contacts_restarted": 0,
         }
+        self.lost: dict[int, int] = {}  # contact id -> detections in a row not used
+        # For the fault report (rows of the screened log's detections).
+        self.report = report
+        self.used_rows: set[int] = set()
+        self.no_ray_rows: set[int] = set()
+        self.rejected: list[tuple[int, float]] = []
+        self.n_unlabelled = 0
+        # Contact id -> its detections before it starts (see _hit).
+        self.pending: dict[int, list] = {}
+        self.travel_m = np.zeros(3)  # the logged INS velocity integrated since the first ping
+        self.time_s = 0.0
         self.nis: list[tuple[int, int, float]] = []
+
+    def faults(self) -> dict:
+        """``Estimate.info["faults"]``: the screening report and what the run saw."""
+        det = self.log.detections
+        waiting = {hit[1].row for hits in self.pending.values() for hit in hits}
+        labelled = {r for r in self.no_ray_rows - self.used_rows if det.detection_id[r] >= 0}
+        unlabelled_used = int(np.sum(det.detection_id[sorted(self.used_rows)] < 0))
+        return filter_faults(
+            self.report,
+            self.log,
+            no_eigenray_rows=labelled | waiting,
+            rejected_rows=[r for r, _ in self.rejected],
+            rejected_nis=[v for _, v in self.rejected],
+            n_unassociated=self.n_unlabelled - unlabelled_used,
+            associated=self.counts["associated_detections"],
+            contacts_started=self.counts["contacts_started_by_association"],
+            skipped=self.counts["skipped_unlabelled_detections"],
+        )
 
     # -- state ------------------------------------------------------------------
 
@@ -371,13 +439,19 @@ class AbeModel:
             H[:, state.eof] = ha
         return -err, H, self.sonar_cov(state, state.x[sl], arrival)
 
-    def sonar_cov(self, state: FilterState, contact_m, arrival) -> np.ndarray:
-        """R of a detection: sonar σ, heading σ on the bearing, and the EOF representation error."""
+    def sonar_cov(
+        self, state: FilterState, contact_m, arrival, sonar_m=None, coefficients=None
+    ) -> np.ndarray:
+        """R of a detection: sonar σ, heading σ on the bearing, and the EOF representation error.
+
+        ``sonar_m`` and ``coefficients`` are where the sonar was and the
+        profile [the state's current ones].
+        """
         R = measurement_cov(arrival, self.noise.sigma_heading_rad)
         if self.config.ssp.representation_error and state.n_eof:
-            extra = representation_covariance(
-                arrival, self.model, state.x[POS], contact_m, state.coefficients()
-            )
+            sonar = state.x[POS] if sonar_m is None else sonar_m
+            coeff = state.coefficients() if coefficients is None else coefficients
+            extra = representation_covariance(arrival, self.model, sonar, contact_m, coeff)
             if extra is not None:
                 R = R + extra
         return R
@@ -393,6 +467,8 @@ class AbeModel:
         parts = self.sonar_jacobian(state, cid, arrival)
         if parts is None:
             self.counts["sonar_no_eigenray"] += int(record)
+            if record:
+                self.no_ray_rows.add(arrival.row)
             return None
         nu, H, R = parts
         S = H @ state.P @ H.T + R
@@ -401,43 +477,234 @@ class AbeModel:
             self.nis.append((ping_index, cid, nis))
         if self.config.outlier_nis is not None and nis > self.config.outlier_nis:
             self.counts["sonar_rejected"] += int(record)
+            if record:
+                self.rejected.append((arrival.row, nis))
             return None
         _, ll = self._update(state, nu, H, R)
         self.counts["sonar_updates"] += int(record)
+        if record:
+            self.used_rows.add(arrival.row)
         return nis, ll
 
-    def add_contact(self, state: FilterState, cid: int, arrival) -> bool:
-        """Augment the state with a contact at its inversion (first-order covariance)."""
-        offset = invert_arrival(self.model, state.coefficients(), state.x[2], arrival)
-        if offset is None:
-            return False
-        point = np.array([state.x[0] + offset[0], state.x[1] + offset[1], offset[2]])
+    def start_contact(self, state: FilterState, cid: int, point, hits) -> float | None:
+        """Augment the state with contact ``cid`` at ``point`` and update it with ``hits``.
+
+        As the smoother starts a contact: a weak prior (``contact_prior_sigma_m``,
+        uncorrelated with the rest) around the start point, and every stored
+        detection of the contact. ``hits`` are ``(arrival, displacement)``
+        pairs, the displacement (3,) being the sonar's estimated motion from
+        that detection's ping to now (the filter holds only the current pose,
+        so an earlier sonar position is the current one minus that
+        displacement; the process noise between is left out). The update is
+        the iterated EKF (:meth:`iterated_update`). Returns its
+        log-likelihood, or None (state unchanged) when no hit has an eigenray
+        at the start.
+        """
         n = state.x.size
-        x = np.concatenate([state.x, point])
-        P = np.zeros((n + 3, n + 3))
-        P[:n, :n] = state.P
-        err, hs, hc, ha, ok = acoustic_error(
-            arrival, self.model, state.x[POS], point, state.coefficients()
+        trial = FilterState(
+            np.concatenate([state.x, np.asarray(point, dtype=float)]),
+            np.zeros((n + 3, n + 3)),
+            state.n_eof,
+            state.contact_ids + [cid],
         )
-        R = self.sonar_cov(state, point, arrival)
-        G = None
-        if ok and np.all(np.isfinite(hc)) and abs(np.linalg.det(hc)) > 1e-30:
-            # h(x, L, a) = z  =>  dL = Hc⁻¹ (dz − Hs dx − Ha da).
-            hc_inv = np.linalg.inv(hc)
-            G = np.zeros((3, n))
-            G[:, POS] = -hc_inv @ hs
+        trial.P[:n, :n] = state.P
+        trial.P[n:, n:] = np.eye(3) * self.config.contact_prior_sigma_m**2
+        res = self.iterated_update(trial, cid, hits)
+        if res is None:
+            return None
+        state.x, state.P, state.contact_ids = trial.x, trial.P, trial.contact_ids
+        return res[0]
+
+    def iterated_update(self, state: FilterState, cid: int, hits, max_iterations: int = 20):
+        """Iterated EKF update with the stacked detections of one contact (in place).
+
+        Gauss–Newton on the MAP cost of the prior N(x⁻, P⁻) and the detections
+        (Bell and Cathey 1993), which is what the smoother solves: from the
+        iterate x_i the step goes to x⁻ + K_i (z − h(x_i) − H_i (x⁻ − x_i)),
+        K_i = P⁻ H_iᵀ (H_i P⁻ H_iᵀ + R_i)⁻¹ (the first iterate is the plain
+        EKF update); a step that raises the cost, or loses the eigenray of a
+        detection, is halved (up to 8 times; then the iteration stops where
+        it is). Iteration ends when the accepted step is below a millimetre;
+        the covariance is the Joseph form with the gain at the last iterate.
+        One EKF step is not enough along a turning ray: the arrival's time
+        and angle change with the contact's depth and the profile by orders
+        of magnitude over a weak prior's spread, and a full step can leave
+        every eigenray. ``hits`` are ``(arrival, displacement)`` pairs as in
+        :meth:`start_contact`; R of each detection (sonar σ, heading σ, EOF
+        representation error) is taken at each iterate, and a detection
+        without an eigenray there is left out of it (the smoother's factor
+        is inactive there).
+
+        Returns ``(log-likelihood, NIS)`` of the stacked innovation at x⁻
+        (the plain EKF's), or None (state unchanged) when no detection has
+        an eigenray at x⁻.
+        """
+        x0, P0 = state.x.copy(), state.P
+        chol = np.linalg.cholesky(P0 + 1e-12 * np.max(np.diag(P0)) * np.eye(x0.size))
+
+        def linearize(x):
+            # (H, R, K, S, ν of the step, used, MAP cost) at x, or None without eigenrays.
+            rows = self._stacked(state, x, cid, hits)
+            if rows is None:
+                return None
+            err, H, R, used = rows
+            w = np.linalg.solve(chol, x - x0)
+            cost = float(w @ w) + float(err @ np.linalg.solve(R, err))
+            PHt = P0 @ H.T
+            S = 0.5 * (H @ PHt + R + (H @ PHt + R).T)
+            return H, R, np.linalg.solve(S, PHt.T).T, S, -err - H @ (x0 - x), len(used), cost
+
+        lin = linearize(x0)
+        if lin is None:
+            return None
+        first = gaussian_log_likelihood(lin[4], lin[3])
+        xi = x0
+        for _ in range(max_iterations):
+            _, _, K, _, nu, n_used, cost = lin
+            step = x0 + K @ nu - xi
+            accepted = None
+            for _ in range(9):
+                trial = linearize(xi + step)
+                if trial is not None and trial[5] >= n_used and trial[6] <= cost:
+                    accepted = trial
+                    break
+                step = 0.5 * step
+            if accepted is None:
+                break
+            xi, lin = xi + step, accepted
+            if np.max(np.abs(step)) < 1e-3:
+                break
+        H, R, K = lin[:3]
+        IKH = np.eye(x0.size) - K @ H
+        P = IKH @ P0 @ IKH.T + K @ R @ K.T
+        state.x, state.P = xi, 0.5 * (P + P.T)
+        return first
+
+    def _stacked(self, state: FilterState, x, cid: int, hits):
+        """Stacked residuals (predicted − measured), Jacobians and noise of ``hits`` at ``x``.
+
+        Returns ``(err (3m,), H (3m, n), R (3m, 3m), used)`` over the m hits
+        with an eigenray at ``x`` (their indices ``used``), or None.
+        """
+        sl = state.contact_slice(cid)
+        coeff = x[state.eof] if state.n_eof else None
+        errs, rows, noise, used = [], [], [], []
+        for i, (arrival, disp) in enumerate(hits):
+            sonar = x[POS] - disp
+            err, hs, hc, ha, ok = acoustic_error(arrival, self.model, sonar, x[sl], coeff)
+            if not ok:
+                continue
+            H = np.zeros((3, x.size))
+            H[:, POS] = hs
+            H[:, sl] = hc
             if state.n_eof:
-                G[:, state.eof] = -hc_inv @ ha
-            P[n:, :n] = G @ state.P
-            P[:n, n:] = P[n:, :n].T
-            P[n:, n:] = G @ state.P @ G.T + hc_inv @ R @ hc_inv.T
-        if G is None or not np.all(np.isfinite(P)):
-            P[n:, :n] = 0.0
-            P[:n, n:] = 0.0
-            P[n:, n:] = np.eye(3) * self.config.contact_prior_sigma_m**2
-        state.x, state.P = x, 0.5 * (P + P.T)
-        state.contact_ids.append(cid)
-        return True
+                H[:, state.eof] = ha
+            errs.append(err)
+            rows.append(H)
+            noise.append(self.sonar_cov(state, x[sl], arrival, sonar, coeff))
+            used.append(i)
+        if not used:
+            return None
+        return np.concatenate(errs), np.vstack(rows), _block_diag(noise), used
+
+    def sonar_updates(self, states: list, ping) -> list:
+        """The ping's FLS detections in every state: contacts due start, then each detection.
+
+        As the smoother's builder: contacts whose first detection is
+        ``contact_init_delay_pings`` old start first (:meth:`start_pending`),
+        then every detection of the ping is associated and used
+        (:func:`process_detection`). Decisions are taken on ``states[0]``.
+        Returns the log-likelihood of the updates in each state.
+        """
+        self.travel_m = self.travel_m + ping.odometry_m
+        self.time_s = ping.time_s
+        lls = np.array(self.start_pending(states, ping.index))
+        for arrival, did in zip(ping.arrivals, ping.detection_id, strict=True):
+            lls += process_detection(self, states, arrival, int(did), ping.index)
+        return lls.tolist()
+
+    def _hit(self, k: int, arrival) -> tuple:
+        """A stored detection: (ping, arrival, INS travel so far (3,), time)."""
+        return (k, arrival, self.travel_m.copy(), self.time_s)
+
+    def _sonar_then(self, state: FilterState, hit) -> np.ndarray:
+        """Where the sonar was at a stored detection: now, minus the INS travel since
+        (corrected by the state's β), as the smoother's odometry ties the two poses."""
+        _, _, travel, t = hit
+        moved = self.travel_m - travel
+        moved[:2] -= state.x[BIAS] * (self.time_s - t)
+        return state.x[POS] - moved
+
+    def wait(self, states: list, cid: int, arrival, k: int) -> list:
+        """Store a detection of a contact not started yet (it starts in :meth:`start_pending`).
+
+        With ``contact_init_delay_pings`` 0 the contact starts at once, from
+        this detection, as the smoother's. Returns the log-likelihood in each state.
+        """
+        hits = self.pending.setdefault(cid, [])
+        hits.append(self._hit(k, arrival))
+        if self.config.contact_init_delay_pings > 0:
+            return [0.0] * len(states)
+        lls = self.start(states, cid, hits)
+        if lls is not None:
+            del self.pending[cid]
+        return lls or [0.0] * len(states)
+
+    def start_pending(self, states: list, k: int) -> list:
+        """Start the contacts whose first detection is ``contact_init_delay_pings`` old.
+
+        As the smoother's builder (``_retry_pending``): each starts at
+        :func:`graphslam.backend.contact_start.start_point` of its latest
+        stored detection through the current SSP estimate — the candidate
+        that fits all its stored detections best — with all of them
+        (:meth:`start`); one with no such candidate waits on.
+        """
+        lls = np.zeros(len(states))
+        for cid in sorted(self.pending):
+            hits = self.pending[cid]
+            if k - hits[0][0] < self.config.contact_init_delay_pings:
+                continue
+            started = self.start(states, cid, hits)
+            if started is not None:
+                del self.pending[cid]
+                lls += started
+        return lls.tolist()
+
+    def start(self, states: list, cid: int, hits, point=None) -> list | None:
+        """Start contact ``cid`` in every state from its stored ``hits``; None if it cannot.
+
+        ``hits`` as :meth:`_hit` makes them; ``point`` (absolute east, north,
+        depth) where to start [None: :func:`~graphslam.backend.contact_start.start_point`
+        of the latest hit, fitting them all]. Decided on ``states[0]``,
+        placed in each state at the same offset from the sonar; returns the
+        log-likelihood in each state.
+        """
+        lead = states[0]
+        then = [self._sonar_then(lead, hit) for hit in hits]
+        if point is None:
+            point = start_point(
+                self.model,
+                lead.coefficients(),
+                [(sonar, hit[1]) for sonar, hit in zip(then, hits, strict=True)],
+            )
+            if point is None:
+                return None
+        offset = np.asarray(point, dtype=float) - lead.x[POS]
+        lls = []
+        for s in states:
+            where = np.array([s.x[0] + offset[0], s.x[1] + offset[1], float(point[2])])
+            moved = [(hit[1], s.x[POS] - self._sonar_then(s, hit)) for hit in hits]
+            ll = self.start_contact(s, cid, where, moved)
+            if ll is None:
+                # Keep the layouts equal: a contact that one state cannot place is dropped.
+                for t in states:
+                    if cid in t.contact_ids:
+                        _drop_contact(t, cid)
+                return None
+            lls.append(ll)
+        self.counts["contacts_started"] += 1
+        self.used_rows.update(hit[1].row for hit in hits)
+        return lls
 
     def associate(self, state: FilterState, arrival) -> int | None:
         """The known contact nearest in Mahalanobis distance inside the χ²(3) 99 % gate."""
@@ -465,18 +732,24 @@ class AbeModel:
         best = nearest_in_gate(ids, nu, np.where(np.isfinite(S), S, 0.0) + 0.0)
         return best
 
-    def unlabelled_contact(self, state: FilterState, arrival, k: int) -> int | None:
-        """A new contact id when this unassociated detection confirms a tentative one."""
-        offset = invert_arrival(self.model, state.coefficients(), state.x[2], arrival)
-        if offset is None:
+    def unlabelled_contact(self, state: FilterState, arrival, k: int):
+        """``(new contact id, tentative)`` when this unassociated detection confirms a
+        tentative contact (:class:`~graphslam.backend.association.TentativeContacts`),
+        else None.
+
+        The detection's place is :func:`~graphslam.backend.contact_start.start_point`
+        of it alone, as the smoother's; each hit is kept as :meth:`_hit` makes it.
+        """
+        point = start_point(self.model, state.coefficients(), [(state.x[POS], arrival)])
+        if point is None:
             self.counts["skipped_unlabelled_detections"] += 1
             return None
-        point = np.array([state.x[0] + offset[0], state.x[1] + offset[1], offset[2]])
-        if self.tentative.hit(k, point) is None:
+        confirmed = self.tentative.hit(k, point, self._hit(k, arrival))
+        if confirmed is None:
             return None
         cid = NEW_CONTACT_ID + self.counts["contacts_started_by_association"]
         self.counts["contacts_started_by_association"] += 1
-        return cid
+        return cid, confirmed
 
 
 def _contacts_of(state: FilterState):
@@ -505,15 +778,18 @@ class AbeEkf:
     def estimate(self, log: MissionLog, progress=None) -> Estimate:
         """Run the filter over the log (without its truth); products at every ping.
 
-        ``info`` holds the sonar NIS per update (``nis_ping``, ``nis_contact``,
-        ``nis``), the contact estimate after every ping
-        (``contact_history_m`` (K, J, 3), ``contact_history_sigma_m``
-        (K, J, 3), NaN before a contact is seen) and update counts.
+        The log is screened first, as the smoother's
+        (:func:`graphslam.backend.screening.screen`). ``info`` holds the
+        fault report (``faults``, as the smoother's), the sonar NIS per
+        update (``nis_ping``, ``nis_contact``, ``nis``), the contact estimate
+        after every ping (``contact_history_m`` (K, J, 3),
+        ``contact_history_sigma_m`` (K, J, 3), NaN before a contact is seen)
+        and update counts.
         """
-        log = log.without_truth()
+        log, report = screen(log.without_truth())
         check_log(log, "abe-ekf")
         cfg = self.config
-        abe = AbeModel(log, cfg)
+        abe = AbeModel(log, cfg, report)
         K = len(log.pings)
         out = _Recorder(K)
         t_start = time.perf_counter()
@@ -527,8 +803,7 @@ class AbeEkf:
             t_prev = ping.time_s
             abe.ping_updates(state, ping)
             if cfg.use_sonar:
-                for arrival, did in zip(ping.arrivals, ping.detection_id, strict=True):
-                    process_detection(abe, [state], arrival, int(did), ping.index)
+                abe.sonar_updates([state], ping)
             out.record(ping.index, state, time.perf_counter() - t0)
             if progress is not None:
                 progress(1)
@@ -546,6 +821,7 @@ def process_detection(abe: AbeModel, states: list, arrival, did: int, k: int) ->
     lead = states[0]
     lls = [0.0] * len(states)
     if did < 0:
+        abe.n_unlabelled += 1
         if not abe.config.association.enabled:
             abe.counts["skipped_unlabelled_detections"] += 1
             return lls
@@ -553,9 +829,14 @@ def process_detection(abe: AbeModel, states: list, arrival, did: int, k: int) ->
         if cid is not None:
             abe.counts["associated_detections"] += 1
         else:
-            cid = abe.unlabelled_contact(lead, arrival, k)
-            if cid is None:
+            confirmed = abe.unlabelled_contact(lead, arrival, k)
+            if confirmed is None:
                 return lls
+            # As the smoother: a confirmed tentative starts at once, at its point,
+            # with all its detections.
+            cid, tentative = confirmed
+            hits = [hit for _, hit in tentative.hits]
+            return abe.start(states, cid, hits, point=tentative.point_m) or lls
     else:
         cid = did
     if cid in lead.contact_ids:
@@ -563,15 +844,29 @@ def process_detection(abe: AbeModel, states: list, arrival, did: int, k: int) ->
             res = abe.sonar_update(s, cid, arrival, k, record=i == 0)
             if res is not None:
                 lls[i] = res[1]
-        return lls
-    for s in states:
-        if not abe.add_contact(s, cid, arrival):
-            # Keep the layouts equal: a contact that one state cannot place is dropped.
-            for t in states:
-                if cid in t.contact_ids:
-                    _drop_contact(t, cid)
+            if i == 0:
+                abe.lost[cid] = abe.lost.get(cid, 0) + 1 if res is None else 0
+        limit = abe.config.restart_after_lost
+        if limit is None or abe.lost.get(cid, 0) < limit:
             return lls
-    return lls
+        # The estimate has lost the contact (no eigenray, or its detections rejected):
+        # marginalize it out (exact in an EKF) and start it again from its next detections.
+        for s in states:
+            _drop_contact(s, cid)
+        del abe.lost[cid]
+        abe.counts["contacts_restarted"] += 1
+        return lls
+    return abe.wait(states, cid, arrival, k)
+
+
+def _block_diag(blocks) -> np.ndarray:
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    i = 0
+    for b in blocks:
+        out[i : i + b.shape[0], i : i + b.shape[0]] = b
+        i += b.shape[0]
+    return out
 
 
 def _drop_contact(state: FilterState, cid: int) -> None:
@@ -623,6 +918,8 @@ class _Recorder:
             "contact_history_sigma_m": hist_sig,
             "config": config_dict(cfg),
         }
+        info["faults"] = abe.faults()
+        info["contacts_waiting"] = len(abe.pending)
         info.update(extra or {})
         return Estimate(
             method=method,

@@ -31,8 +31,9 @@ import numpy as np
 from scipy.special import logsumexp
 
 from graphslam.backend.estimate import Estimate
+from graphslam.backend.screening import screen
 from graphslam.baselines.common import check_log
-from graphslam.baselines.ekf import AbeModel, EkfConfig, FilterState, _Recorder, process_detection
+from graphslam.baselines.ekf import AbeModel, EkfConfig, FilterState, _Recorder
 from graphslam.missionlog import MissionLog
 from graphslam.missionlog.pings import ping_stream
 from graphslam.validation import check_config
@@ -53,7 +54,7 @@ class ImmConfig:
         straight) [(0, -1.5, 1.5): straight, left, right at the seed 5.1
         preset's rate].
     transition : tuple of tuples, or None
-        Row-stochastic model transition matrix per ping, T[i][j] = P(next j |
+        Row-stochastic model transition matrix per ping, ``T[i][j]`` = P(next j |
         now i) [None: ``stay_probability`` on the diagonal, the rest spread
         evenly].
     stay_probability : float
@@ -171,10 +172,10 @@ class Imm:
         ``info["mode_probability"]`` (K, M) holds μ after each ping,
         ``info["models"]`` their names; the other ``info`` entries as the EKF's.
         """
-        log = log.without_truth()
+        log, report = screen(log.without_truth())
         check_log(log, "imm")
         cfg = self.config
-        abe = AbeModel(log, cfg.ekf)
+        abe = AbeModel(log, cfg.ekf, report)
         T = cfg.transition_matrix()
         rates = np.radians(cfg.turn_rates_deg_s)
         m = rates.size
@@ -206,12 +207,9 @@ class Imm:
                 ll[j] += abe.ping_updates(states[j], ping, record=j == 0)
             if cfg.ekf.use_sonar:
                 order = [int(i) for i in np.argsort(-c_bar, kind="stable")]
-                for arrival, did in zip(ping.arrivals, ping.detection_id, strict=True):
-                    lls = process_detection(
-                        abe, [states[i] for i in order], arrival, int(did), ping.index
-                    )
-                    for pos, i in enumerate(order):
-                        ll[i] += lls[pos]
+                lls = abe.sonar_updates([states[i] for i in order], ping)
+                for pos, i in enumerate(order):
+                    ll[i] += lls[pos]
             log_mu = np.log(np.maximum(c_bar, 1e-300)) + ll
             mu = np.exp(log_mu - logsumexp(log_mu))
             mode_prob[ping.index] = mu
