@@ -267,6 +267,19 @@ class AcousticBlock:
         self._sigma_tau = np.array([a.sigma_time_s for a in arr])
         self._sigma_theta = np.array([a.sigma_elevation_rad for a in arr])
         self._heading = np.array([a.heading_rad for a in arr])
+        # Where the sonar was at transmit and at receive, from X(k) (FlsArrival).
+        self._tx_offset = np.array([a.transmit_offset_m for a in arr], dtype=float).reshape(n, 3)
+        self._rx_offset = np.array([a.receive_offset_m for a in arr], dtype=float).reshape(n, 3)
+        self._offset = bool(np.any(self._tx_offset) or np.any(self._rx_offset))
+        self._moving = np.flatnonzero([a.moving for a in arr])
+        if self._moving.size:
+            # -ŝ·Δ of each moving term (ŝ: the measured direction), for the legs' hints.
+            m = self._moving
+            az = self._heading[m] + self._measured[m, 2]
+            ce = np.cos(self._measured[m, 1])
+            s = np.column_stack([ce * np.sin(az), ce * np.cos(az), -np.sin(self._measured[m, 1])])
+            delta = self._rx_offset[m] - self._tx_offset[m]
+            self._shift_m = -np.einsum("ni,ni->n", s, delta)
         self._root = np.array([t.sqrt_information for t in self.terms]).reshape(n, 3, 3)
         self._huber = np.array([np.inf if t.huber_k is None else t.huber_k for t in self.terms])
         self._unit = gtsam.noiseModel.Unit.Create(3)
@@ -297,13 +310,42 @@ class AcousticBlock:
         for p, (_, z, c, _) in enumerate(nodes):
             depth[p, : z.size], speed[p, : c.size] = z, c
             depth[p, z.size :] = z[-1]
+        # The return leg (or the only one) from the receive position; the outbound leg
+        # of a moving sonar below (FlsArrival, model._predict).
+        tx = rx = sonar
+        tau_hint = self._measured[:, 0]
+        moving = self._moving
+        if self._offset:
+            tx = sonar + self._tx_offset
+            rx = tx.copy()
+            rx[moving] = sonar[moving] + self._rx_offset[moving]
+        if moving.size:
+            c_rx = np.array([np.interp(rx[i, 2], *nodes[self._profile[i]][1:3]) for i in moving])
+            shift = self._shift_m / c_rx
+            tau_hint = tau_hint.copy()
+            tau_hint[moving] += shift
         up, turns, meas, h_sonar, h_contact, d_speed = fls_many(
-            depth, speed, n_nodes, self._profile, sonar, self._heading, contact,
-            np.maximum(sonar[:, 2], contact[:, 2]), self._measured[:, 1], self._measured[:, 0],
+            depth, speed, n_nodes, self._profile, rx, self._heading, contact,
+            np.maximum(rx[:, 2], contact[:, 2]), self._measured[:, 1], tau_hint,
             self._sigma_tau, self._sigma_theta, track=self._track,
         )  # fmt: skip
         if self.track_branches:
             self._track = (up, turns, np.abs(meas[:, 1]))
+        if moving.size:
+            m = moving
+            # Outbound legs on their return leg's branch: Newton from its launch angle.
+            up_o, _, meas_o, h_sonar_o, h_contact_o, d_speed_o = fls_many(
+                depth, speed, n_nodes, self._profile[m], tx[m], self._heading[m], contact[m],
+                np.maximum(tx[m, 2], contact[m, 2]), meas[m, 1],
+                self._measured[m, 0] - shift, self._sigma_tau[m], self._sigma_theta[m],
+                track=(up[m], turns[m], np.abs(meas[m, 1])),
+            )  # fmt: skip
+            meas[m, 0] = 0.5 * (meas[m, 0] + meas_o[:, 0])
+            h_sonar[m, 0] = 0.5 * (h_sonar[m, 0] + h_sonar_o[:, 0])
+            h_contact[m, 0] = 0.5 * (h_contact[m, 0] + h_contact_o[:, 0])
+            d_speed[m, 0] = 0.5 * (d_speed[m, 0] + d_speed_o[:, 0])
+            # A lost outbound leg loses the row; one fls_many cannot take goes the term's way.
+            up[m] = np.where((up[m] >= 0) & (up_o < 0), up_o, up[m])
         err = meas - self._measured
         err[:, 2] = np.pi - np.mod(np.pi - err[:, 2], 2.0 * np.pi)
         h_coeff = np.zeros((n, 3, kmax))

@@ -1,6 +1,8 @@
 """Variable keys of the factor graph, defined once.
 
-- ``X(k)``: sonar position (east, north, depth) at ping k, a 3-vector (m);
+- ``X(k)``: vehicle reference point (east, north, depth) at ping k's transmit time, a
+  3-vector (m): the sonar itself without a lever arm (each FLS arrival carries the
+  sonar's offsets from it at transmit and receive, :class:`~graphslam.acoustics.model.FlsArrival`);
 - ``B(k)``: INS velocity bias β (east, north) at ping k, a 2-vector (m/s);
 - ``L(j)``: bottom contact j (east, north, depth), a 3-vector (m);
 - ``A(e)``: EOF coefficients of sound speed epoch e, a k-vector (m/s);

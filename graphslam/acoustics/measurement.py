@@ -352,6 +352,7 @@ def fls_single(
     *,
     depth_m=None,
     speed_mps=None,
+    branch: tuple[int, int] = (-1, -1),
 ):
     """The compiled kernel of :func:`predict_fls_single`, raw: no prediction record.
 
@@ -360,7 +361,9 @@ def fls_single(
     the Jacobians NaN), ``meas`` (two-way time, elevation, bearing), the
     Jacobians (3, 3), (3, 3) and (3, n_nodes). ``depth_m`` and
     ``speed_mps``, when given, are ``ssp``'s nodes as float arrays (the
-    acoustic factor keeps them, saving the conversion per call). Invalid
+    acoustic factor keeps them, saving the conversion per call). ``branch``
+    ``(up, n_turns)`` keeps to that branch (the hints choose among its
+    eigenrays); ``(-1, -1)``, the default, searches every branch. Invalid
     geometry raises what :func:`predict_fls` raises.
     """
     sx, sy, sz = float(sonar[0]), float(sonar[1]), float(sonar[2])
@@ -377,7 +380,7 @@ def fls_single(
     return _fastray._fls_kernel(
         z0, c0, np.array([sx, sy, sz]), float(heading_rad), np.array([cx, cy, cz]), bottom,
         float(elevation_hint_rad), float(two_way_time_hint_s), float(hint_sigmas[0]),
-        float(hint_sigmas[1]), -1, -1, 4,
+        float(hint_sigmas[1]), int(branch[0]), int(branch[1]), 4,
     )  # fmt: skip
 
 

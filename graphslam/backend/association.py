@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
-from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.model import predict_arrival
 from graphslam.units import wrap_pi
 from graphslam.validation import check_config, check_flags
 
@@ -49,7 +49,8 @@ def predict_known(ssp, sonar_m, arrival, contacts_m):
     ssp : SoundSpeedProfile
         The estimator's current profile.
     sonar_m : array_like, shape (3,)
-        Sonar position (east, north, depth).
+        Vehicle reference position (east, north, depth); the arrival's
+        offsets place the sonar at transmit and receive.
     arrival : FlsArrival
         The detection (its elevation and time pick the eigenray branch).
     contacts_m : ndarray, shape (n, 3)
@@ -58,30 +59,14 @@ def predict_known(ssp, sonar_m, arrival, contacts_m):
     Returns
     -------
     prediction : FlsPrediction
-        :func:`graphslam.acoustics.measurement.predict_fls` (its Jacobians
+        :func:`graphslam.acoustics.model.predict_arrival` (its Jacobians
         give each estimator its innovation covariance).
     innovation : ndarray, shape (n, 3)
         Measured minus predicted (τ, θ, φ), the bearing wrapped; NaN rows
         where the contact has no eigenray.
     """
-    pos = np.asarray(contacts_m, dtype=float).reshape(-1, 3)
-    sonar = np.asarray(sonar_m, dtype=float)
-    n = len(pos)
-    pred = predict_fls(
-        ssp,
-        sonar_east_m=float(sonar[0]),
-        sonar_north_m=float(sonar[1]),
-        sonar_depth_m=float(np.clip(sonar[2], ssp.top_m, ssp.bottom_m)),
-        heading_rad=arrival.heading_rad,
-        contact_east_m=pos[:, 0],
-        contact_north_m=pos[:, 1],
-        contact_depth_m=np.clip(pos[:, 2], ssp.top_m, ssp.bottom_m),
-        elevation_hint_rad=np.full(n, arrival.elevation_rad),
-        two_way_time_hint_s=np.full(n, arrival.two_way_time_s),
-        hint_sigmas=(arrival.sigma_time_s, arrival.sigma_elevation_rad),
-        # Not above the sonar (as in acoustic_error): a contact estimate may be.
-        bottom_depth_m=float(np.clip(max(pos[:, 2].max(), sonar[2]), ssp.top_m, ssp.bottom_m)),
-    )
+    # The model's prediction (both legs for a moving sonar), depths clipped to the profile.
+    pred = predict_arrival(ssp, arrival, sonar_m, contacts_m)
     meas = np.array([arrival.two_way_time_s, arrival.elevation_rad, arrival.bearing_rad])
     nu = meas[None, :] - pred.measurement()
     nu[:, 2] = wrap_pi(nu[:, 2])
