@@ -13,9 +13,24 @@ TRUE local profile at each ping, one detection row per resolved eigenray
 between sensors and the truth part of the log are left to
 :mod:`graphslam.scenarios.simulate`; the motion itself to :mod:`graphslam.scenarios.trajectory`.
 
-Approximations, deliberate: the sonar sits at the vehicle reference point
-(no lever arms); stop-and-hop (the vehicle does not move during a ping's
-travel time); the medium is stratified over a ping's footprint with the
+The sonar moves during each echo's two-way travel (format 1.1): it
+transmits at the ping time from the reference point plus its lever arm,
+and receives at t + τ on the true trajectory, τ solved self-consistently
+(outbound eigenray + return eigenray to the receive position, two fixed-point
+steps: the change per step shrinks by v/c ≈ 2e-3); the angles are those of
+the return ray at the receiver, in the sonar's frame at the true attitude
+then (pitch the flight-path angle, roll that of a coordinated turn,
+atan(v ψ̇ / g)). ``FlsModel.motion_compensated`` and
+``attitude_stabilized`` turn either off (the sonar of format 1.0: static at
+the transmit position, angles in the level frame).
+
+Approximations, deliberate: the return leg is not checked against the
+seabed (the outbound leg is, and the two are metres apart); a moving
+sonar's return leg is traced from one source depth per ping and carried to
+each receive depth by its depth derivative (receive depths differ by
+centimetres within a ping; the error is below 1e-6 s); only same-branch
+pairs of legs are echoes (an outbound ray on one branch returning on
+another is not simulated); the medium is stratified over a ping's footprint with the
 profile of the vehicle's position (DESIGN.md, Acoustics), continued at
 constant speed where the seabed ahead is deeper than that profile; rays
 may not pass below the seabed, checked at points every 50 m or less along
@@ -33,6 +48,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from graphslam.acoustics import SoundSpeedProfile, eigenrays_many, trace_to_range
+from graphslam.acoustics.frames import SonarMounting, level_to_sonar, lever_arm_offset
 from graphslam.missionlog.records import (
     AssociationTruth,
     DepthTable,
@@ -51,6 +67,46 @@ logger = logging.getLogger(__name__)
 
 FALSE_ALARM_BRANCH = "false-alarm"  # AssociationTruth.branch of a false alarm
 _DEPTH_TOL_M = 1e-3  # slack on "the ray stays above the seabed" (m)
+GRAVITY_MPS2 = 9.80665
+# Fixed-point steps of the receive time: each shrinks the change by v/c, 4 ms -> 7 us -> 1e-8 s.
+_RECEIVE_ITERATIONS = 2
+
+
+def roll_rad(trajectory: Trajectory, time_s=None) -> np.ndarray:
+    """True roll (rad, starboard down positive): a coordinated turn, atan(v ψ̇ / g).
+
+    ψ̇ from the sampled heading (central differences); at the trajectory's
+    samples, or interpolated at ``time_s``. Zero on straight legs.
+    """
+    t = np.asarray(trajectory.time_s, dtype=float)
+    if t.size < 2:
+        rate = np.zeros(t.size)
+    else:
+        rate = np.gradient(np.unwrap(trajectory.heading_rad), t)
+    roll = np.arctan(np.asarray(trajectory.speed_mps) * rate / GRAVITY_MPS2)
+    return roll if time_s is None else np.interp(time_s, t, roll)
+
+
+def vehicle_at(trajectory: Trajectory, time_s) -> dict[str, np.ndarray]:
+    """Position, heading, pitch and roll at any times (unsorted, repeated, or after the end).
+
+    :meth:`Trajectory.at` at the distinct times; a time after the record's
+    end (an echo received after the last sample) continues from the end at
+    its last velocity and attitude.
+    """
+    t = np.asarray(time_s, dtype=float).reshape(-1)
+    inside = np.minimum(t, trajectory.end_time_s)
+    unique, where = np.unique(inside, return_inverse=True)
+    st = trajectory.at(unique)
+    late = t - inside
+    return {
+        "east_m": st.east_m[where] + st.velocity_east_mps[where] * late,
+        "north_m": st.north_m[where] + st.velocity_north_mps[where] * late,
+        "depth_m": st.depth_m[where] + st.velocity_down_mps[where] * late,
+        "heading_rad": st.heading_rad[where],
+        "pitch_rad": st.pitch_rad[where],
+        "roll_rad": roll_rad(trajectory, inside),
+    }
 
 
 # ---------------------------------------------------------------------------
@@ -135,7 +191,8 @@ class InsModel:
         White noise on heading (rad), nav-grade gyrocompassing.
     sigma_pitch_rad, sigma_roll_rad : float, default 0.01°
         White noise on pitch and roll (rad). True pitch is the flight-path
-        angle, true roll 0.
+        angle, true roll that of a coordinated turn (:func:`roll_rad`; 0 on
+        straight legs).
     """
 
     sigma_velocity_mps: float = 0.01
@@ -232,7 +289,7 @@ class InsModel:
                 trajectory.heading_rad + self.sigma_heading_rad * a_noise[:, 0]
             ),
             pitch_rad=trajectory.pitch_rad + self.sigma_pitch_rad * a_noise[:, 1],
-            roll_rad=self.sigma_roll_rad * a_noise[:, 2],
+            roll_rad=roll_rad(trajectory) + self.sigma_roll_rad * a_noise[:, 2],
         )
         return InsOutput(table=table, bias_east_mps=beta[:, 0], bias_north_mps=beta[:, 1])
 
@@ -514,6 +571,20 @@ class FlsModel:
         which it is checked against the world's seabed; a ray below the
         seabed at any of them is blocked (terrain shadowing). 0 disables
         the check, leaving only the scalar bottom limit of the ray solver.
+    motion_compensated : bool, default False
+        False: the sonar moves during the two-way travel (the module's
+        rule). True: every return as if the sonar stood still at its
+        transmit position (what format 1.0 assumed; a sonar whose
+        processing compensates its motion).
+    attitude_stabilized : bool, default False
+        False: angles in the sonar's own frame at the true attitude. True:
+        elevations from the horizontal and bearings from the boresight's
+        heading (a stabilized sonar, or format 1.0's level one).
+    mount_tilt_rad, mount_heading_offset_rad, mount_roll_rad : float, default 0
+        The sonar's mounting (rad): :class:`~graphslam.acoustics.frames.SonarMounting`.
+        The sector and the fan are centred on the boresight's heading.
+    lever_arm_forward_m, lever_arm_starboard_m, lever_arm_down_m : float, default 0
+        The sonar from the vehicle reference point, body frame (m).
     """
 
     sector_rad: float = float(np.radians(90.0))
@@ -535,9 +606,20 @@ class FlsModel:
     fan_n_ranges: int = 16
     max_turns: int = 4
     seabed_check_step_m: float = 50.0
+    motion_compensated: bool = False
+    attitude_stabilized: bool = False
+    mount_tilt_rad: float = 0.0
+    mount_heading_offset_rad: float = 0.0
+    mount_roll_rad: float = 0.0
+    lever_arm_forward_m: float = 0.0
+    lever_arm_starboard_m: float = 0.0
+    lever_arm_down_m: float = 0.0
 
     def __post_init__(self) -> None:
         m = "FlsModel"
+        for name in ("motion_compensated", "attitude_stabilized"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{m}: {name} = {getattr(self, name)!r} must be true or false")
         _positive(m, "sector_rad", self.sector_rad)
         if self.sector_rad > 2.0 * np.pi * (1.0 + 1e-12):
             raise ValueError(
@@ -579,6 +661,18 @@ class FlsModel:
             value = getattr(self, name)
             if int(value) != value or value < 0:
                 raise ValueError(f"{m}: {name} = {value} must be a non-negative integer")
+        self.mounting  # noqa: B018 -- checks the mounting's numbers
+
+    @property
+    def mounting(self) -> SonarMounting:
+        """The sonar's mounting on the vehicle."""
+        return SonarMounting(
+            tilt_rad=self.mount_tilt_rad,
+            heading_offset_rad=self.mount_heading_offset_rad,
+            roll_rad=self.mount_roll_rad,
+            lever_arm_m=(self.lever_arm_forward_m, self.lever_arm_starboard_m,
+                         self.lever_arm_down_m),
+        )  # fmt: skip
 
     # -- geometry ------------------------------------------------------------
 
@@ -657,30 +751,39 @@ class FlsModel:
         fan_cols: dict[str, list] = {k: [] for k in FanTable.COLUMNS}
         fan_truth: list[list[np.ndarray]] = [[], [], []]
         profiles = []
+        mount = self.mounting
         for k in range(times.size):
             e, n, z = states.east_m[k], states.north_m[k], states.depth_m[k]
             psi = states.heading_rad[k]
             ssp = world.sound_speed_profile(e, n, times[k])
             profiles.append(ssp)
+            if mount.has_lever_arm:
+                arm = lever_arm_offset(mount, psi, states.pitch_rad[k], roll_rad(trajectory,
+                                                                                times[k]))
+                e, n, z = e + arm[0], n + arm[1], z + arm[2]  # the sonar at transmit
+            boresight = psi + mount.heading_offset_rad
             # Contacts in view.
             dx, dy = c_e - e, c_n - n
             r_c = np.hypot(dx, dy)
-            b_c = wrap_pi(np.arctan2(dx, dy) - psi)
+            b_c = wrap_pi(np.arctan2(dx, dy) - boresight)
             seen = np.flatnonzero(self.in_view(b_c, r_c))
             # Fan cells: seabed under each cell centre.
-            f_e = e + cell_r * np.sin(psi + cell_b)
-            f_n = n + cell_r * np.cos(psi + cell_b)
+            f_e = e + cell_r * np.sin(boresight + cell_b)
+            f_n = n + cell_r * np.cos(boresight + cell_b)
             f_z = np.asarray(world.seabed_depth_m(f_e, f_n), dtype=float).reshape(-1)
             wet = np.flatnonzero(np.isfinite(f_z) & (f_z > 0.0))  # no land, no unknown seabed
             tgt_z = np.concatenate([c_z[seen], f_z[wet]])
             tgt_r = np.concatenate([r_c[seen], cell_r[wet]])
             tgt_e = np.concatenate([c_e[seen], f_e[wet]])
             tgt_n = np.concatenate([c_n[seen], f_n[wet]])
-            rays = self._eigenrays(world, ssp, e, n, z, tgt_e, tgt_n, tgt_z, tgt_r)
+            tgt_b = np.concatenate([b_c[seen], cell_b[wet]])  # from the boresight at transmit
+            rays, medium = self._eigenrays(world, ssp, e, n, z, tgt_e, tgt_n, tgt_z, tgt_r)
+            rays = self._measured(rays, medium, trajectory, times[k], (e, n, z), states, k,
+                                  (tgt_e, tgt_n, tgt_z, tgt_b))  # fmt: skip
             c_s = float(ssp.speed(z))
             # -- contact returns --
             ping_det, ping_id, ping_branch = self._contact_returns(
-                rays, seen, contacts.contact_id, b_c, det_rng
+                rays, seen, contacts.contact_id, det_rng
             )
             ping_fa = self._false_alarms(c_s, fa_rng)
             for key in DetectionTable.COLUMNS:
@@ -704,13 +807,13 @@ class FlsModel:
             noise = fan_rng.standard_normal((first.size, 3))
             fan_cols["ping_index"].append(np.full(first.size, k))
             fan_cols["two_way_time_s"].append(
-                2.0 * rays["travel_time_s"][first] + self.sigma_time_s * noise[:, 0]
+                rays["two_way_time_s"][first] + self.sigma_time_s * noise[:, 0]
             )
             fan_cols["elevation_rad"].append(
-                rays["launch_elevation_rad"][first] + self.sigma_elevation_rad * noise[:, 1]
+                rays["elevation_rad"][first] + self.sigma_elevation_rad * noise[:, 1]
             )
             fan_cols["bearing_rad"].append(
-                wrap_pi(cell_b[cells] + self.sigma_bearing_rad * noise[:, 2])
+                wrap_pi(rays["bearing_rad"][first] + self.sigma_bearing_rad * noise[:, 2])
             )
             fan_truth[0].append(f_e[cells])
             fan_truth[1].append(f_n[cells])
@@ -745,7 +848,8 @@ class FlsModel:
         )
 
     def _eigenrays(self, world, ssp, east_m, north_m, sonar_m, tgt_e, tgt_n, tgt_z, tgt_r):
-        """Eigenray columns for all targets of one ping, rays that pass below the seabed dropped.
+        """Eigenray columns for all targets of one ping, rays that pass below the seabed dropped,
+        and ``(profile, bottom limit)`` they were solved in.
 
         One :func:`eigenrays_many` call whose scalar bottom limit is the
         deepest seabed anywhere relevant (under the sonar, under each target
@@ -764,7 +868,7 @@ class FlsModel:
             "launched_up": np.zeros(0, dtype=bool),
         }
         if tgt_z.size == 0:
-            return empty
+            return empty, (ssp, float(sonar_m))
         floor_here = float(np.asarray(world.seabed_depth_m(east_m, north_m)))
         if np.isfinite(floor_here) and sonar_m > floor_here + _DEPTH_TOL_M:
             raise ValueError(
@@ -827,9 +931,102 @@ class FlsModel:
                 ok[suspect[blocked]] = False
                 if not ok.all():
                     out = {key: v[ok] for key, v in out.items()}
+        return out, (ssp, limit)
+
+    def _measured(self, rays, medium, trajectory, t, sonar, states, k, targets):
+        """The rays' columns with what the sonar measures: two-way time and sonar-frame angles.
+
+        Adds ``two_way_time_s``, ``elevation_rad`` and ``bearing_rad`` to each
+        eigenray row (the module's rule); rows whose return leg finds no
+        eigenray on the outbound's branch are dropped.
+        """
+        tgt_e, tgt_n, tgt_z, tgt_b = targets
+        ti = rays["target_index"]
+        out = dict(rays)
+        if ti.size == 0:
+            for key in ("two_way_time_s", "elevation_rad", "bearing_rad"):
+                out[key] = np.zeros(0)
+            return out
+        mount = self.mounting
+        if self.motion_compensated:
+            tau = 2.0 * rays["travel_time_s"]
+            theta = rays["launch_elevation_rad"]
+            at = {
+                "heading_rad": np.full(ti.size, states.heading_rad[k]),
+                "pitch_rad": np.full(ti.size, states.pitch_rad[k]),
+                "roll_rad": np.full(ti.size, roll_rad(trajectory, t)),
+            }
+            if self.attitude_stabilized:
+                # The sonar of format 1.0: bearings exactly the targets' own.
+                out.update(two_way_time_s=tau, elevation_rad=theta, bearing_rad=tgt_b[ti])
+                return out
+            azimuth = tgt_b[ti] + states.heading_rad[k] + mount.heading_offset_rad
+        else:
+            ssp, limit = medium
+            t_out = rays["travel_time_s"]
+            tau = 2.0 * t_out
+            keep = np.ones(ti.size, dtype=bool)
+            for _ in range(_RECEIVE_ITERATIONS):
+                at = vehicle_at(trajectory, t + tau)
+                rx = np.column_stack([at["east_m"], at["north_m"], at["depth_m"]])
+                if mount.has_lever_arm:
+                    rx = rx + lever_arm_offset(mount, at["heading_rad"], at["pitch_rad"],
+                                               at["roll_rad"])  # fmt: skip
+                t_back, theta, found = self._return_legs(ssp, limit, rays, rx, tgt_e, tgt_n, tgt_z)
+                keep &= found
+                tau = np.where(found, t_out + t_back, tau)
+            azimuth = np.arctan2(tgt_e[ti] - rx[:, 0], tgt_n[ti] - rx[:, 1])
+        if self.attitude_stabilized:
+            theta_s = theta
+            phi_s = wrap_pi(azimuth - at["heading_rad"] - mount.heading_offset_rad)
+        else:
+            theta_s, phi_s = level_to_sonar(
+                theta, azimuth, mounting=mount, heading_rad=at["heading_rad"],
+                pitch_rad=at["pitch_rad"], roll_rad=at["roll_rad"],
+            )  # fmt: skip
+        out.update(two_way_time_s=tau, elevation_rad=theta_s, bearing_rad=phi_s)
+        if not self.motion_compensated and not keep.all():
+            out = {key: v[keep] for key, v in out.items()}
         return out
 
-    def _contact_returns(self, rays, seen, contact_ids, bearing_rad, rng):
+    def _return_legs(self, ssp, limit, rays, rx, tgt_e, tgt_n, tgt_z):
+        """One-way time and launch elevation of each ray row's return leg, from ``rx`` (n, 3).
+
+        The eigenrays from one source depth (the median receive depth) to
+        each row's target at its range from ``rx``, on the row's branch
+        nearest its outbound launch angle, carried to the row's own receive
+        depth by the depth derivatives. Returns ``(time, elevation, found)``.
+        """
+        ti = rays["target_index"]
+        n = ti.size
+        z_ref = float(np.median(rx[:, 2]))
+        tab = eigenrays_many(
+            ssp,
+            source_depth_m=z_ref,
+            target_depth_m=tgt_z[ti],
+            range_m=np.hypot(tgt_e[ti] - rx[:, 0], tgt_n[ti] - rx[:, 1]),
+            derivatives=True,
+            bottom_depth_m=max(limit, z_ref),
+            max_turns=int(self.max_turns),
+        )
+        time = np.full(n, np.nan)
+        theta = np.full(n, np.nan)
+        best = np.full(n, np.inf)
+        row_of = tab.target_index
+        same = (tab.launched_up == rays["launched_up"][row_of]) & (
+            tab.n_turns == rays["n_turns"][row_of]
+        )
+        gap = np.abs(tab.launch_elevation_rad - rays["launch_elevation_rad"][row_of])
+        dz = rx[row_of, 2] - z_ref
+        for j in np.flatnonzero(same):
+            i = row_of[j]
+            if gap[j] < best[i]:
+                best[i] = gap[j]
+                time[i] = tab.travel_time_s[j] + tab.d_time_d_source_depth[j] * dz[j]
+                theta[i] = tab.launch_elevation_rad[j] + tab.d_elevation_d_source_depth[j] * dz[j]
+        return time, theta, np.isfinite(time)
+
+    def _contact_returns(self, rays, seen, contact_ids, rng):
         """Detection columns (without ping_index), contact ids and branches of one ping."""
         cols = {k: [] for k in DetectionTable.COLUMNS if k != "ping_index"}
         ids, branches = [], []
@@ -838,8 +1035,9 @@ class FlsModel:
             rows = np.flatnonzero(t_idx == j)  # sorted by travel time
             if rows.size == 0:
                 continue  # shadow zone
-            tau = 2.0 * rays["travel_time_s"][rows]
-            theta = rays["launch_elevation_rad"][rows]
+            tau = rays["two_way_time_s"][rows]
+            theta = rays["elevation_rad"][rows]
+            phi = rays["bearing_rad"][rows]
             keep = self._resolved(tau, theta)
             # Draw for every resolved arrival, detected or not, so that the
             # noise does not depend on the detection probability.
@@ -847,13 +1045,12 @@ class FlsModel:
             noise = rng.standard_normal((int(keep.sum()), 3))
             detected = u < self.detection_probability
             rows, tau, theta = rows[keep][detected], tau[keep][detected], theta[keep][detected]
+            phi = phi[keep][detected]
             noise = noise[detected]
             m = rows.size
             cols["two_way_time_s"].append(tau + self.sigma_time_s * noise[:, 0])
             cols["elevation_rad"].append(theta + self.sigma_elevation_rad * noise[:, 1])
-            cols["bearing_rad"].append(
-                wrap_pi(bearing_rad[ci] + self.sigma_bearing_rad * noise[:, 2])
-            )
+            cols["bearing_rad"].append(wrap_pi(phi + self.sigma_bearing_rad * noise[:, 2]))
             cols["sigma_time_s"].append(np.full(m, float(self.sigma_time_s)))
             cols["sigma_elevation_rad"].append(np.full(m, float(self.sigma_elevation_rad)))
             cols["sigma_bearing_rad"].append(np.full(m, float(self.sigma_bearing_rad)))

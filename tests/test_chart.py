@@ -39,6 +39,11 @@ def clean_log():
         fan_n_bearings=7,
         fan_n_ranges=10,
         false_alarm_rate_per_ping=0.0,
+        # A level sonar at rest during each echo (format 1.0's): the fan's soundings are then
+        # exact (the INS attitude's noise and what the chart does not model of a moving
+        # sonar would not be: benchmarks/motion_effect.py --fan).
+        motion_compensated=True,
+        attitude_stabilized=True,
     )
     return simulate_mission(
         UniformWorld(profile=SUMMER, seabed_m=210.0),

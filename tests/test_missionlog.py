@@ -563,12 +563,12 @@ def test_hdf5_file_that_is_not_a_mission_log(tmp_path):
     [
         pytest.param(
             set_attr("/", "format_version", "2.0"),
-            "unknown version 2.0 (this reader knows 1.0)",
+            "unknown version 2.0 (this reader knows 1.1)",
             id="version-2.0",
         ),
         pytest.param(
             set_attr("/", "format_version", "one"),
-            "unknown version one (this reader knows 1.0)",
+            "unknown version one (this reader knows 1.1)",
             id="version-garbage",
         ),
         pytest.param(
@@ -604,7 +604,7 @@ def test_newer_minor_version_is_read(log_file, caplog):
     with caplog.at_level("INFO", logger="graphslam.missionlog.io"):
         log = read_log(log_file)
     assert_same_log(make_log().without_truth(), log)
-    assert "newer than 1.0" in caplog.text
+    assert "newer than 1.1" in caplog.text
 
 
 def test_missing_group(log_file):

@@ -83,7 +83,10 @@ def _geometry(states, k, east, north):
 
 def test_noise_free_detections_are_the_true_eigenrays():
     world, tr = _world(), _track()
-    fls = _quiet(max_range_m=2000.0, pulse_length_s=0.0)  # keep every eigenray
+    # Keep every eigenray; the sonar at rest and level (the moving, tilted one is checked
+    # against the model in tests/test_platform_motion.py).
+    fls = _quiet(max_range_m=2000.0, pulse_length_s=0.0, motion_compensated=True,
+                 attitude_stabilized=True)  # fmt: skip
     out = fls.simulate(world, tr, np.random.default_rng(1))
     states = tr.at(out.pings.time_s)
     det, assoc = out.detections, out.association

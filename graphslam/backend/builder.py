@@ -19,7 +19,6 @@ import gtsam
 import numpy as np
 
 from graphslam.acoustics.model import (
-    FlsArrival,
     SspModel,
     acoustic_error,
     representation_covariance,
@@ -144,7 +143,7 @@ class GraphBuilder:
                 arrival = evaluate.arrival
                 err, *_, ok = evaluate(sonar, contact, coeff)
             else:
-                arrival = FlsArrival.from_row(det, row, self.heading_at(float(log.pings.time_s[k])))
+                arrival = self.stream.arrival(row)  # the stream's arrival: level frame, legs
                 err, *_, ok = acoustic_error(arrival, model, sonar, contact, coeff)
             if not ok:
                 no_ray.append(row)
@@ -292,7 +291,7 @@ class GraphBuilder:
 
     def _seabed(self, graph, values, ping, sonar_guess, estimate_of, epoch):
         """Seabed factors of a ping: its bottom returns, one factor per seabed patch."""
-        cfg, fan = self.config, self.log.fan
+        cfg, fan = self.config, self.stream.fan  # level frame, from X(k) (pings.level_fan)
         k, heading, rows = ping.index, ping.heading_rad, ping.fan_rows
         if rows.size < 3:
             return  # a patch's factor needs three returns of the ping

@@ -49,6 +49,7 @@ from graphslam.backend.georef import (
     resolve_crs,
     vertical_crs,
 )
+from graphslam.missionlog.pings import level_fan
 from graphslam.missionlog.records import MissionLog
 
 logger = logging.getLogger(__name__)
@@ -302,7 +303,7 @@ def soundings(
     ):
         if not (np.isfinite(value) and value > 0.0):
             raise ValueError(f"chart: {name} = {value} must be finite and positive")
-    fan = log.fan
+    fan = level_fan(log)  # level frame, from X(k): a format 1.1 fan converted
     n = len(fan)
     if n and (fan.ping_index.min() < 0 or fan.ping_index.max() >= n_ping):
         bad = int(np.flatnonzero((fan.ping_index < 0) | (fan.ping_index >= n_ping))[0])

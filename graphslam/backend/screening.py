@@ -628,7 +628,13 @@ class _Screen:
             truth = _realigned_truth(
                 log, self.rows("detections"), self.rows("pings"), self.rows("fan")
             )
-        return MissionLog(meta=log.meta, sensors=log.sensors, truth=truth, **tables)
+        return MissionLog(
+            meta=log.meta,
+            sensors=log.sensors,
+            truth=truth,
+            format_version=log.format_version,
+            **tables,
+        )
 
 
 def _row_nanmedian(a: np.ndarray) -> np.ndarray:

@@ -58,6 +58,7 @@ from graphslam.missionlog.records import (
     Table,
     TrackTruth,
     Truth,
+    version_tuple,
 )
 
 __all__ = ["CONVENTIONS", "read_log", "write_log"]
@@ -126,8 +127,8 @@ _LONG_NAMES: dict[str, dict[str, str]] = {
         "velocity_north_mps": "INS velocity, north component (includes the INS velocity bias)",
         "velocity_down_mps": "INS velocity, down component",
         "heading_rad": "heading from north, clockwise",
-        "pitch_rad": "pitch angle",
-        "roll_rad": "roll angle",
+        "pitch_rad": "pitch, positive nose up",
+        "roll_rad": "roll, positive starboard down",
     },
     "depth": {
         "time_s": "time since mission start",
@@ -147,8 +148,10 @@ _LONG_NAMES: dict[str, dict[str, str]] = {
     "detections": {
         "ping_index": "row of the ping in /pings",
         "two_way_time_s": "two-way travel time of the arrival",
-        "elevation_rad": "elevation angle of the arrival at the sonar, positive up",
-        "bearing_rad": "bearing of the arrival from the vehicle heading, positive to starboard",
+        "elevation_rad": "elevation of the arrival in the sonar frame at receive, positive up",
+        "bearing_rad": (
+            "bearing of the arrival from the sonar boresight at receive, positive to starboard"
+        ),
         "sigma_time_s": "1-sigma error of two_way_time_s",
         "sigma_elevation_rad": "1-sigma error of elevation_rad",
         "sigma_bearing_rad": "1-sigma error of bearing_rad",
@@ -157,8 +160,10 @@ _LONG_NAMES: dict[str, dict[str, str]] = {
     "fan": {
         "ping_index": "row of the ping in /pings",
         "two_way_time_s": "two-way travel time of the bottom cell",
-        "elevation_rad": "elevation angle of the bottom cell at the sonar, positive up",
-        "bearing_rad": "bearing of the bottom cell from the vehicle heading, positive to starboard",
+        "elevation_rad": "elevation of the bottom cell in the sonar frame at receive, positive up",
+        "bearing_rad": (
+            "bearing of the bottom cell from the sonar boresight at receive, positive to starboard"
+        ),
     },
     "casts": {
         "time_s": "cast time since mission start (negative: before the mission)",
@@ -479,7 +484,7 @@ def _table_dataset(table: str, columns: Mapping[str, tuple[str, str]], data) -> 
 def _tree(log: MissionLog, path) -> xr.DataTree:
     root_attrs = {
         "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
+        "format_version": log.format_version,
         "Conventions": CONVENTIONS,
     }
     for key, value in log.meta.items():
@@ -665,7 +670,8 @@ def _read_columns(path, f, table: str, columns: Mapping[str, tuple[str, str]]):
     return out
 
 
-def _check_format(path, attrs: Mapping) -> None:
+def _check_format(path, attrs: Mapping) -> str:
+    """The version the file is read as: its own, or the newest this reader knows."""
     if "format" not in attrs:
         raise ValueError(
             f"{path}: not a graphslam mission log (root attribute 'format' is missing)"
@@ -679,13 +685,13 @@ def _check_format(path, attrs: Mapping) -> None:
     if "format_version" not in attrs:
         raise ValueError(f"{path}: root attribute 'format_version' is missing")
     version = str(_plain(attrs["format_version"]))
-    known_major, known_minor = (int(x) for x in FORMAT_VERSION.split("."))
+    known_major, known_minor = version_tuple(FORMAT_VERSION)
     match = re.fullmatch(r"(\d+)\.(\d+)", version)
     if match is None or int(match[1]) != known_major:
         raise ValueError(f"{path}: unknown version {version} (this reader knows {FORMAT_VERSION})")
     if int(match[2]) > known_minor:
         # Minor versions only add groups, variables and attributes, which this
-        # reader ignores; it reads what version 1.0 defines.
+        # reader ignores; it reads what its own version defines.
         logger.info(
             "%s: format_version %s is newer than %s; reading the %s content only",
             path,
@@ -693,6 +699,8 @@ def _check_format(path, attrs: Mapping) -> None:
             FORMAT_VERSION,
             FORMAT_VERSION,
         )
+        return FORMAT_VERSION
+    return f"{int(match[1])}.{int(match[2])}"
 
 
 def read_log(path, *, with_truth: bool = False) -> MissionLog:
@@ -732,7 +740,7 @@ def read_log(path, *, with_truth: bool = False) -> MissionLog:
     try:
         with f:
             attrs = _attributes(f)
-            _check_format(path, attrs)
+            version = _check_format(path, attrs)
             meta = {k: v for k, v in attrs.items() if k not in _RESERVED_ROOT_ATTRS}
             sensors = {
                 name: _attributes(grp)
@@ -759,6 +767,7 @@ def read_log(path, *, with_truth: bool = False) -> MissionLog:
         meta=meta,
         sensors=sensors,
         truth=truth,
+        format_version=version,
         **{name: cls(**tables[name]) for name, cls in MEASUREMENT_TABLES.items()},
     )
 

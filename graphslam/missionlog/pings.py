@@ -26,12 +26,25 @@ comparison runs on the same measurements taken by the same rules:
   total; ``fix_sigma_m`` the fix's own). A ping may carry several fixes;
   each is applied once, by every estimator.
 - **FLS.** The ping's detections (rows sorted by ping, as the log stores
-  them) as :class:`~graphslam.acoustics.model.FlsArrival` seen at the ping's
-  heading, with the sonar's track id (−1 without), and the rows of its
-  bottom fan.
+  them) as :class:`~graphslam.acoustics.model.FlsArrival` in the level
+  frame, bearings from the ping's heading, with the sonar's track id (−1
+  without), and the rows of its bottom fan. Format 1.1 (the sonar's own
+  frame, received at t + τ): each detection's angles are turned into the
+  level frame by the mounting (``/sensors/fls``) and the INS attitude
+  interpolated at t + τ (:mod:`graphslam.acoustics.frames`; their σ with
+  them), and the arrival carries the sonar's transmit and receive
+  positions from the reference point: the lever arm at the attitude of
+  each instant, plus, at receive, the logged velocity integrated from t to
+  t + τ (unless ``fls.motion_compensated``). Format 1.0: the angles as
+  logged, a static sonar at the reference point, as before. The bottom fan
+  is turned into the level frame the same way and referred to X(k) to first
+  order in the sonar's offsets (:func:`level_fan`, :attr:`PingStream.fan`:
+  what the seabed factors and the chart invert).
 
-The sensor figures (noise σ) come from :class:`SensorFigures`, read once
-from the log's metadata with one policy for missing values.
+The sensor figures (noise σ, the sonar's mounting and processing) come
+from :class:`SensorFigures`, read once from the log's metadata with one
+policy for missing values: required keys (format 1.1) raise, optional ones
+take their default and are reported.
 Screening (dropping impossible rows) is the backend's business and happens
 before a stream is made (:func:`graphslam.backend.screening.screen`).
 """
@@ -44,20 +57,56 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graphslam.acoustics.frames import SonarMounting, lever_arm_offset, sonar_to_level
 from graphslam.acoustics.model import FlsArrival
-from graphslam.missionlog.records import MissionLog
+from graphslam.missionlog.records import FanTable, MissionLog, version_tuple
+from graphslam.units import wrap_pi
 
-# (field, sensor group, metadata key, default used when the log does not say)
+
+@dataclass(frozen=True)
+class Figure:
+    """One sensor key the estimators read (docs/mission_log.md, Sensors).
+
+    ``required``: "always", or the table whose rows need it ("depth": the
+    key is required when ``/depth`` has rows), or "" (optional) — in
+    format 1.1 logs; format 1.0 logs take every default. ``kind``:
+    "sigma" (finite, >= 0), "signed" (finite) or "flag" (0/1, or
+    "true"/"false").
+    """
+
+    name: str
+    group: str
+    key: str
+    default: float
+    required: str = ""
+    kind: str = "sigma"
+
+
 FIGURES = (
-    ("sigma_velocity_mps", "ins", "sigma_velocity_mps", 0.01),
-    ("bias_random_walk_mps_per_sqrt_s", "ins", "bias_random_walk_mps_per_sqrt_s", 0.01),
-    ("sigma_heading_rad", "ins", "sigma_heading_rad", 0.0),
-    ("sigma_depth_m", "depth", "sigma_m", 0.1),
-    ("sigma_speed_mps", "velocimeter", "sigma_mps", 0.02),
-    ("sigma_time_s", "fls", "sigma_time_s", 2e-4),
-    ("sigma_elevation_rad", "fls", "sigma_elevation_rad", 0.005),
-    ("sigma_bearing_rad", "fls", "sigma_bearing_rad", 0.005),
+    Figure("sigma_velocity_mps", "ins", "sigma_velocity_mps", 0.01, "always"),
+    Figure("bias_random_walk_mps_per_sqrt_s", "ins", "bias_random_walk_mps_per_sqrt_s", 0.01,
+           "always"),  # fmt: skip
+    Figure("sigma_heading_rad", "ins", "sigma_heading_rad", 0.0),
+    Figure("sigma_depth_m", "depth", "sigma_m", 0.1, "depth"),
+    Figure("sigma_speed_mps", "velocimeter", "sigma_mps", 0.02, "velocimeter"),
+    Figure("sigma_time_s", "fls", "sigma_time_s", 2e-4, "fan"),
+    Figure("sigma_elevation_rad", "fls", "sigma_elevation_rad", 0.005, "fan"),
+    Figure("sigma_bearing_rad", "fls", "sigma_bearing_rad", 0.005, "fan"),
+    Figure("mount_tilt_rad", "fls", "mount_tilt_rad", 0.0, "", "signed"),
+    Figure("mount_heading_offset_rad", "fls", "mount_heading_offset_rad", 0.0, "", "signed"),
+    Figure("mount_roll_rad", "fls", "mount_roll_rad", 0.0, "", "signed"),
+    Figure("lever_arm_forward_m", "fls", "lever_arm_forward_m", 0.0, "", "signed"),
+    Figure("lever_arm_starboard_m", "fls", "lever_arm_starboard_m", 0.0, "", "signed"),
+    Figure("lever_arm_down_m", "fls", "lever_arm_down_m", 0.0, "", "signed"),
+    Figure("motion_compensated", "fls", "motion_compensated", 0.0, "", "flag"),
+    Figure("attitude_stabilized", "fls", "attitude_stabilized", 0.0, "", "flag"),
 )
+# Keys format 1.0 did not have: a 1.0 log means a static, level sonar at the reference point.
+_NEW_IN_1_1 = {
+    "mount_tilt_rad", "mount_heading_offset_rad", "mount_roll_rad", "lever_arm_forward_m",
+    "lever_arm_starboard_m", "lever_arm_down_m", "motion_compensated", "attitude_stabilized",
+}  # fmt: skip
+_FLAG_TEXT = {"true": 1.0, "false": 0.0}
 # An INS gap: the longest interval between samples when it exceeds this many nominal ones.
 INS_GAP_FACTOR = 2.5
 # A time more than this many sample intervals outside a table is not covered by it.
@@ -82,12 +131,18 @@ def covered(time_s, table_time_s, tolerance_intervals: float = COVERAGE_TOLERANC
 
 @dataclass(frozen=True, kw_only=True)
 class SensorFigures:
-    """The sensor noise figures every estimator uses, read once from the log's metadata.
+    """The sensor figures every estimator uses, read once from the log's metadata.
 
-    One policy for every key (group and key in :data:`FIGURES`): a key the
-    log does not give takes its default and is named in ``defaults_used``
-    (the estimators report it among their faults); a key present with a
-    value that is not a finite number ≥ 0 is an error naming it.
+    One policy for every key (group and key in :data:`FIGURES`, the table of
+    docs/mission_log.md, Sensors). Format 1.1: a required key the log does
+    not give is an error naming group and key (``ins`` noise always; the
+    depth, velocimeter and bottom-fan σ when that table has rows); an
+    optional one takes its default and is named in ``defaults_used`` (the
+    estimators report it among their faults). Format 1.0 logs take every
+    default (reported the same way), the sonar keys of 1.1 without report:
+    a 1.0 log is a static, level sonar at the reference point. A key present
+    with a value of the wrong kind (a σ that is not a finite number ≥ 0, a
+    mounting that is not finite, a flag not 0/1) is an error naming it.
 
     Attributes
     ----------
@@ -104,8 +159,21 @@ class SensorFigures:
     sigma_time_s, sigma_elevation_rad, sigma_bearing_rad : float
         FLS 1σ of a bottom-fan return's two-way time (s), elevation and
         bearing (rad) [fls.*, 2e-4, 0.005, 0.005]; detections carry their own.
+    mount_tilt_rad, mount_heading_offset_rad, mount_roll_rad : float
+        The sonar's mounting (rad) [fls.*, 0]; see :class:`SonarMounting`.
+    lever_arm_forward_m, lever_arm_starboard_m, lever_arm_down_m : float
+        The sonar from the reference point, body frame (m) [fls.*, 0].
+    motion_compensated : bool
+        The sonar's processing referred each detection to the transmit
+        position (a static sonar) [fls.motion_compensated, 0].
+    attitude_stabilized : bool
+        The sonar reports angles from the horizontal, bearings from its
+        boresight's heading: pitch and roll do not enter
+        [fls.attitude_stabilized, 0].
     ins_interval_s : float
         Median INS sample interval (s) [1 without two samples].
+    format_version : str
+        The log's format version (what its angles and times mean).
     defaults_used : tuple of str
         ``"group.key"`` of every figure the log did not give.
     """
@@ -119,31 +187,66 @@ class SensorFigures:
     sigma_elevation_rad: float
     sigma_bearing_rad: float
     ins_interval_s: float
+    mount_tilt_rad: float = 0.0
+    mount_heading_offset_rad: float = 0.0
+    mount_roll_rad: float = 0.0
+    lever_arm_forward_m: float = 0.0
+    lever_arm_starboard_m: float = 0.0
+    lever_arm_down_m: float = 0.0
+    motion_compensated: bool = False
+    attitude_stabilized: bool = False
+    format_version: str = "1.0"
     defaults_used: tuple[str, ...] = ()
 
     @classmethod
     def from_log(cls, log: MissionLog) -> SensorFigures:
+        version = getattr(log, "format_version", "1.0")
+        current = version_tuple(version) >= (1, 1)
         values, defaulted = {}, []
-        for name, group, key, default in FIGURES:
-            settings = log.sensors.get(group, {})
-            if key not in settings:
-                values[name] = default
-                defaulted.append(f"{group}.{key}")
-                continue
-            raw = settings[key]
-            try:
-                value = float(raw)
-            except (TypeError, ValueError):
-                value = math.nan
-            if not (math.isfinite(value) and value >= 0.0) or isinstance(raw, bool):
-                raise ValueError(
-                    f"mission log sensors[{group!r}][{key!r}] = {raw!r}: "
-                    "must be a finite number >= 0"
+        for fig in FIGURES:
+            settings = log.sensors.get(fig.group, {})
+            if fig.key not in settings:
+                if not current and fig.name in _NEW_IN_1_1:
+                    values[fig.name] = fig.default
+                    continue
+                needed = fig.required == "always" or (
+                    fig.required and len(getattr(log, fig.required))
                 )
-            values[name] = value
+                if current and needed:
+                    why = "" if fig.required == "always" else f" (the log has /{fig.required} rows)"
+                    raise ValueError(
+                        f"mission log sensors[{fig.group!r}] has no {fig.key!r}: required in "
+                        f"format {version}{why}; docs/mission_log.md, Sensors"
+                    )
+                values[fig.name] = fig.default
+                defaulted.append(f"{fig.group}.{fig.key}")
+                continue
+            values[fig.name] = _figure_value(fig, settings[fig.key])
+        for name in ("motion_compensated", "attitude_stabilized"):
+            values[name] = bool(values[name])
         dt = np.diff(log.ins.time_s)
         interval = float(np.median(dt)) if dt.size else 1.0
-        return cls(**values, ins_interval_s=interval, defaults_used=tuple(defaulted))
+        return cls(
+            **values,
+            ins_interval_s=interval,
+            format_version=version,
+            defaults_used=tuple(defaulted),
+        )
+
+    @property
+    def sonar_frame(self) -> bool:
+        """Whether the log's FLS angles are in the sonar's frame at receive (format 1.1)."""
+        return version_tuple(self.format_version) >= (1, 1)
+
+    @property
+    def mounting(self) -> SonarMounting:
+        return SonarMounting(
+            tilt_rad=self.mount_tilt_rad,
+            heading_offset_rad=self.mount_heading_offset_rad,
+            roll_rad=self.mount_roll_rad,
+            lever_arm_m=(self.lever_arm_forward_m, self.lever_arm_starboard_m,
+                         self.lever_arm_down_m),
+        )  # fmt: skip
 
     def displacement_sigmas(self, dt_s: float, sample_interval_s: float | None = None):
         """1σ of an INS displacement over ``dt_s`` (east, north, depth) (m).
@@ -159,6 +262,26 @@ class SensorFigures:
             sample_interval_s=sample_interval_s or self.ins_interval_s,
             sigma_rw=self.bias_random_walk_mps_per_sqrt_s,
         )
+
+
+def _figure_value(fig: Figure, raw) -> float:
+    """A sensor key's value, checked for its kind (error naming group and key)."""
+    where = f"mission log sensors[{fig.group!r}][{fig.key!r}] = {raw!r}"
+    if fig.kind == "flag":
+        value = _FLAG_TEXT.get(raw.strip().lower()) if isinstance(raw, str) else raw
+        if isinstance(value, bool) or value not in (0, 1, 0.0, 1.0):
+            raise ValueError(f"{where}: must be 0 or 1 (or \"false\"/\"true\")")
+        return float(value)
+    try:
+        value = float(raw)
+    except (TypeError, ValueError):
+        value = math.nan
+    bad = isinstance(raw, bool) or not math.isfinite(value)
+    if fig.kind == "sigma" and (bad or value < 0.0):
+        raise ValueError(f"{where}: must be a finite number >= 0")
+    if bad:
+        raise ValueError(f"{where}: must be a finite number")
+    return value
 
 
 def displacement_sigmas(dt_s: float, *, sigma_velocity_mps, sample_interval_s, sigma_rw):
@@ -213,6 +336,19 @@ class VelocityIntegral:
     def between(self, t0: float, t1: float) -> float:
         """∫ v dt over [t0, t1]."""
         return float(self._from_start(float(t1)) - self._from_start(float(t0)))
+
+    def from_start_many(self, x) -> np.ndarray:
+        """∫ v dt from ``time_s[0]`` to each of many times (the rule of :meth:`between`)."""
+        t, v = self.time_s, self.velocity
+        x = np.asarray(x, dtype=float)
+        if t.size < 2:
+            return (x - t[0]) * v[0]
+        j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
+        vx = v[j] + (v[j + 1] - v[j]) * (x - t[j]) / (t[j + 1] - t[j])
+        inside = self.cumulative[j] + 0.5 * (v[j] + vx) * (x - t[j])
+        before = (x - t[0]) * v[0]
+        after = self.cumulative[-1] + (x - t[-1]) * v[-1]
+        return np.where(x <= t[0], before, np.where(x >= t[-1], after, inside))
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -351,6 +487,8 @@ class PingData:
                     "sigma_time_s": a.sigma_time_s,
                     "sigma_elevation_rad": a.sigma_elevation_rad,
                     "sigma_bearing_rad": a.sigma_bearing_rad,
+                    "transmit_offset_m": list(a.transmit_offset_m),
+                    "receive_offset_m": list(a.receive_offset_m),
                 }
                 for a, i in zip(self.arrivals, self.detection_id.tolist(), strict=True)
             ],
@@ -426,6 +564,7 @@ class PingStream:
         )
         self._integrals = [VelocityIntegral.of(ins.time_s, self._vel[:, i]) for i in range(3)]
         self._heading = np.unwrap(ins.heading_rad)
+        self._pitch, self._roll = ins.pitch_rad, ins.roll_rad
         n_ping = len(log.pings)
         self._det_rows = np.split(
             np.arange(len(log.detections)),
@@ -434,6 +573,10 @@ class PingStream:
         self._fan_rows = np.split(
             np.arange(len(log.fan)), np.searchsorted(log.fan.ping_index, np.arange(1, n_ping))
         )
+        self._level = self._level_detections() if self.figures.sonar_frame else None
+        #: The bottom fan in the level frame, bearings from the ping's heading (format
+        #: 1.1: converted as the detections are; 1.0: the log's own table).
+        self.fan: FanTable = level_fan(log, self) if self.figures.sonar_frame else log.fan
         owner = fix_assignment(log.navfix.time_s, log.pings.time_s, self.fix_window_s)
         self._fixes_of: dict[int, list[int]] = {}
         for i, k in enumerate(owner.tolist()):
@@ -464,6 +607,95 @@ class PingStream:
 
     def heading_at(self, t: float) -> float:
         return float(np.interp(t, self._ins_t, self._heading))
+
+    def attitude_at(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """INS (heading unwrapped, pitch, roll) interpolated at time(s) ``t`` (rad)."""
+        t = np.asarray(t, dtype=float)
+        return (
+            np.interp(t, self._ins_t, self._heading),
+            np.interp(t, self._ins_t, self._pitch),
+            np.interp(t, self._ins_t, self._roll),
+        )
+
+    def displacement_many(self, t0, t1) -> np.ndarray:
+        """:meth:`displacement` over many intervals [t0_i, t1_i], shape (n, 3) (m)."""
+        return np.column_stack(
+            [w.from_start_many(t1) - w.from_start_many(t0) for w in self._integrals]
+        )
+
+    def sonar_geometry(self, ping_time_s, two_way_time_s, elevation_rad, bearing_rad,
+                       sigmas=None):  # fmt: skip
+        """Sonar-frame returns of format 1.1 as the level-frame model takes them.
+
+        For returns logged at ping times ``ping_time_s`` (n,) with two-way
+        times, sonar-frame angles and (optionally) their σ: the level-frame
+        elevation, the bearing from the ping's heading, their σ, and the
+        sonar's transmit and receive offsets from the reference point (n, 3)
+        (see the module's rule). Returns a dict of those arrays.
+        """
+        fig = self.figures
+        mount = fig.mounting
+        t = np.asarray(ping_time_s, dtype=float)
+        receive = t if fig.motion_compensated else t + np.asarray(two_way_time_s, dtype=float)
+        ref_heading = np.interp(t, self._ins_t, self._heading)
+        heading, pitch, roll = self.attitude_at(receive)
+        if fig.attitude_stabilized:
+            # Angles from the horizontal; bearings from the boresight's heading at receive.
+            pitch, roll = np.zeros_like(pitch), np.zeros_like(roll)
+            mount = SonarMounting(heading_offset_rad=mount.heading_offset_rad,
+                                  lever_arm_m=mount.lever_arm_m)  # fmt: skip
+        out = sonar_to_level(
+            elevation_rad, bearing_rad, mounting=mount, heading_rad=heading, pitch_rad=pitch,
+            roll_rad=roll, reference_heading_rad=ref_heading, sigmas=sigmas,
+        )  # fmt: skip
+        geometry = {"elevation_rad": out[0], "bearing_rad": out[1]}
+        if sigmas is not None:
+            geometry["sigma_elevation_rad"], geometry["sigma_bearing_rad"] = out[2], out[3]
+        arm = fig.mounting  # the lever arm turns with the vehicle, stabilized or not
+        n = t.size
+        tx = np.zeros((n, 3))
+        rx = np.zeros((n, 3))
+        if arm.has_lever_arm:
+            tx = lever_arm_offset(arm, *self.attitude_at(t))
+            rx = lever_arm_offset(arm, *self.attitude_at(receive))
+        if not fig.motion_compensated:
+            rx = rx + self.displacement_many(t, receive)
+        else:
+            rx = tx
+        geometry["transmit_offset_m"], geometry["receive_offset_m"] = tx, rx
+        return geometry
+
+    def _level_detections(self) -> dict:
+        """:meth:`sonar_geometry` of every detection row (format 1.1)."""
+        det = self.log.detections
+        return self.sonar_geometry(
+            self.log.pings.time_s[det.ping_index], det.two_way_time_s, det.elevation_rad,
+            det.bearing_rad, sigmas=(det.sigma_elevation_rad, det.sigma_bearing_rad),
+        )  # fmt: skip
+
+    def arrival(self, row: int, heading_rad: float | None = None) -> FlsArrival:
+        """Detection ``row`` as the model takes it (level frame; the sonar's positions).
+
+        ``heading_rad``: the ping's INS heading (default: interpolated here).
+        """
+        det = self.log.detections
+        if heading_rad is None:
+            heading_rad = self.heading_at(float(self.log.pings.time_s[det.ping_index[row]]))
+        if self._level is None:
+            return FlsArrival.from_row(det, int(row), heading_rad)
+        g = self._level
+        return FlsArrival(
+            two_way_time_s=float(det.two_way_time_s[row]),
+            elevation_rad=float(g["elevation_rad"][row]),
+            bearing_rad=float(g["bearing_rad"][row]),
+            sigma_time_s=float(det.sigma_time_s[row]),
+            sigma_elevation_rad=float(g["sigma_elevation_rad"][row]),
+            sigma_bearing_rad=float(g["sigma_bearing_rad"][row]),
+            heading_rad=float(heading_rad),
+            row=int(row),
+            transmit_offset_m=tuple(g["transmit_offset_m"][row].tolist()),
+            receive_offset_m=tuple(g["receive_offset_m"][row].tolist()),
+        )
 
     def __getitem__(self, k: int) -> PingData:
         log = self.log
@@ -503,7 +735,7 @@ class PingStream:
             speed_mps=speed,
             heading_rad=heading,
             fixes=tuple(self._fix(i, t) for i in self._fixes_of.get(k, ())),
-            arrivals=tuple(FlsArrival.from_row(det, int(r), heading) for r in rows),
+            arrivals=tuple(self.arrival(int(r), heading) for r in rows),
             detection_id=np.asarray(det.detection_id[rows], dtype=int),
             fan_rows=self._fan_rows[k],
         )
@@ -538,6 +770,55 @@ class PingStream:
             ins_offset_m=offset,
             sigma_m=sigma,
         )
+
+
+def level_fan(log: MissionLog, stream: PingStream | None = None) -> FanTable:
+    """The log's bottom fan as a static, level sonar at the reference point would log it.
+
+    Format 1.1: each return's sonar-frame angles turned into the level frame
+    with the mounting and the INS attitude at its receive time
+    (:meth:`PingStream.sonar_geometry`), bearings from the ping's heading,
+    then moved to the reference point X(k) at the ping time, to first order
+    in the sonar's offsets o_t (transmit) and o_r (receive) from it: with
+    û the measured direction and c the sound speed at the sonar (the
+    velocimeter at the ping, 1500 m/s without one),
+
+    - τ' = τ + û·(o_t + o_r) / c (each leg's time changes by −û·o / c),
+    - the direction from X(k) to the straight-ray point X(k) + o_r + D û,
+      D = c (τ − û·(o_r − o_t) / c) / 2 the return leg's length.
+
+    What is left is second order in the offsets (o² / D) and the rays'
+    curvature over the correction (docs/mission_log.md, Frames). The seabed
+    factors and the chart invert these from X(k), as for a format 1.0 log.
+    Format 1.0: the fan as logged. ``stream``: a stream of ``log`` to use
+    (default: one made here).
+    """
+    if stream is None:
+        stream = PingStream(log, fix_window_s=0.0)
+    if not stream.figures.sonar_frame or len(log.fan) == 0:
+        return log.fan
+    fan = log.fan
+    t = log.pings.time_s[fan.ping_index]
+    g = stream.sonar_geometry(t, fan.two_way_time_s, fan.elevation_rad, fan.bearing_rad)
+    theta, bearing, tau = g["elevation_rad"], g["bearing_rad"], fan.two_way_time_s
+    o_t, o_r = g["transmit_offset_m"], g["receive_offset_m"]
+    if np.any(o_t) or np.any(o_r):
+        vel = log.velocimeter
+        c = np.full(t.size, 1500.0)
+        if len(vel):
+            c = np.where(covered(t, vel.time_s), np.interp(t, vel.time_s, vel.speed_mps), c)
+        heading = np.interp(t, stream._ins_t, stream._heading)
+        az = heading + bearing
+        u = np.column_stack([np.cos(theta) * np.sin(az), np.cos(theta) * np.cos(az),
+                             -np.sin(theta)])  # fmt: skip
+        back = 0.5 * (c * tau - np.einsum("ni,ni->n", u, o_r - o_t))
+        v = back[:, None] * u + o_r
+        theta = np.arcsin(np.clip(-v[:, 2] / np.linalg.norm(v, axis=1), -1.0, 1.0))
+        bearing = wrap_pi(np.arctan2(v[:, 0], v[:, 1]) - heading)
+        tau = tau + np.einsum("ni,ni->n", u, o_t + o_r) / c
+    return FanTable(
+        ping_index=fan.ping_index, two_way_time_s=tau, elevation_rad=theta, bearing_rad=bearing
+    )
 
 
 def ping_stream(

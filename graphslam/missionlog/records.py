@@ -13,7 +13,10 @@ origin at ``meta["origin_latitude_deg"]``, ``meta["origin_longitude_deg"]``;
 times in seconds since the mission start ``meta["start_time_utc"]``;
 angles in radians, heading from north clockwise, elevation positive up,
 bearing relative to the vehicle heading (positive clockwise, to starboard);
-FLS travel times two-way.
+FLS travel times two-way. Format 1.1: FLS angles in the sonar frame,
+measured at receive (ping time + two-way time), the sonar's mounting in
+``sensors["fls"]``, the attitude in the INS table; format 1.0: a level,
+static sonar at the reference point (docs/mission_log.md, Frames).
 """
 
 from __future__ import annotations
@@ -26,7 +29,15 @@ from typing import ClassVar
 import numpy as np
 
 FORMAT_NAME = "graphslam-mission-log"
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"
+#: Every version this code reads and writes, oldest first (docs/mission_log.md, Versioning).
+KNOWN_VERSIONS = ("1.0", "1.1")
+
+
+def version_tuple(version: str) -> tuple[int, int]:
+    """``"1.1"`` -> ``(1, 1)``."""
+    major, minor = str(version).split(".")
+    return int(major), int(minor)
 
 
 @dataclass(frozen=True, eq=False)
@@ -354,6 +365,11 @@ class MissionLog:
         The measurement tables.
     truth : Truth or None
         Only in simulated logs; estimators get ``log.without_truth()``.
+    format_version : str
+        What the tables mean (:data:`KNOWN_VERSIONS`; default the current,
+        :data:`FORMAT_VERSION`): a log read from a 1.0 file keeps "1.0", so
+        that its angles and times are read as 1.0 defined them, and is
+        written back as 1.0.
     """
 
     meta: Mapping
@@ -368,8 +384,13 @@ class MissionLog:
     casts: CastTable
     cast_nodes: CastNodeTable
     truth: Truth | None = None
+    format_version: str = FORMAT_VERSION
 
     def __post_init__(self) -> None:
+        if self.format_version not in KNOWN_VERSIONS:
+            raise ValueError(
+                f"MissionLog.format_version = {self.format_version!r}: not one of {KNOWN_VERSIONS}"
+            )
         object.__setattr__(self, "meta", _frozen_mapping(self.meta))
         object.__setattr__(self, "sensors", _frozen_mapping(self.sensors))
         for name, cls in MEASUREMENT_TABLES.items():
@@ -383,7 +404,12 @@ class MissionLog:
 
     def without_truth(self) -> MissionLog:
         """The same log with the truth removed: what an estimator receives."""
-        return MissionLog(meta=self.meta, sensors=self.sensors, **self.tables())
+        return MissionLog(
+            meta=self.meta,
+            sensors=self.sensors,
+            format_version=self.format_version,
+            **self.tables(),
+        )
 
     def cast_profiles(self):
         """The historical casts as (CastTable row index, SoundSpeedProfile) pairs."""
