@@ -409,15 +409,24 @@ class FastSlam:
     resamplings every particle descends from one or two of the first ones
     (path degeneracy; Bailey, Nieto and Nebot 2006) and the cloud, hence the
     reported covariance, shrinks to a fraction of the fix's σ while the
-    error does not (sab-transit-segment, one seed: position NEES 25 per
-    degree of freedom, contacts 20–100). It is therefore carried
-    analytically: each particle holds a Gaussian offset of its path and
-    map, N(g_mean, g_cov), which NAV fixes update by a Kalman step (and
-    weight by its predictive likelihood); g_cov is the same in every
-    particle (it depends on no particle's data). What the particles still
-    sample — the INS bias and odometry noise since the start — can still
-    degenerate on long runs between fixes: FastSLAM is not consistent by
-    construction there, and the products say so only through the ANEES.
+    error does not (the uniform world of ``tests/test_graph.py`` for 90 s,
+    10 seeds, 100 particles: position ANEES 1,051, contacts 11,456). It is
+    therefore carried analytically: each particle holds a Gaussian offset of
+    its path and map, N(g_mean, g_cov), which NAV fixes update by a Kalman
+    step (and weight by its predictive likelihood); g_cov is the same in
+    every particle (it depends on no particle's data). Now: 0.77 and 1.06
+    there, inside [0.56, 1.57] and [0.67, 1.39]; over 20 seeds of
+    sab-transit-segment position 0.673 against [0.675, 1.388] (just below,
+    as the EKF's 0.676 and dead reckoning's 0.758: the start fix's error,
+    the same draws for every method, dominates) and contacts 1.54 against
+    [0.82, 1.20]. Not consistent by construction there: the contacts
+    cannot refine the shared profile, whose error (on some seeds the true
+    profile lies 3–5 prior σ out along an EOF) they inherit through the
+    velocimeter-updated Gaussian, and each contact EKF linearizes each
+    detection once (see :class:`~graphslam.baselines.ekf.AbeEkf`). What the
+    particles still sample — the INS bias and odometry noise since the
+    start — degenerates with too few particles (30 on the uniform world:
+    contacts 1.87) and on long runs between fixes.
     The SSP is one Gaussian shared by all particles (see the module text):
     its reported covariance is that Gaussian's.
     """
