@@ -138,6 +138,8 @@ def run_methods(
         a ``timings`` entry (stage -> seconds, e.g. the simulation) goes first in
         the timings.
 
+    Notes
+    -----
     The numba kernels the methods use are compiled (or loaded from numba's
     cache) before the first method runs (:func:`graphslam.studies.kernels.prepare_kernels`),
     so no latency includes compilation; a kernel that still compiles inside a

@@ -563,15 +563,17 @@ def run_study(
         True: a tqdm bar when stderr is a terminal, else a line a minute
         (:func:`graphslam.studies.progress.progress_factory`); or such a factory.
 
+    Returns
+    -------
+    StudyResult
+
+    Notes
+    -----
     ``out_dir/study.json`` names the study (``graphslam study`` refuses a
     folder holding another one, :mod:`graphslam.studies.outputs`). SIGTERM
     and SIGHUP end the study like Ctrl-C; on either, or any error, the local
     workers are killed before the exception propagates
     (:mod:`graphslam.studies.workers`).
-
-    Returns
-    -------
-    StudyResult
     """
     from graphslam.studies.outputs import STUDY_MANIFEST
     from graphslam.studies.progress import progress_factory, stage
