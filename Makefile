@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench demo slow clean
+.PHONY: run test lint bench demo slow docs clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -27,6 +27,12 @@ demo: $(STAMP)
 # Long checks kept out of `make test` (ODE reference scans, about 5 min).
 slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
+
+# The documentation site (mkdocs.yml: docs/, the CLI reference from the parser, the API
+# reference from the docstrings, the notebooks with their stored outputs) into out/site,
+# strictly: any warning fails. `make test` builds it too (tests/test_docs.py).
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 PYTHONDONTWRITEBYTECODE=1 $(BIN)/mkdocs build --strict
 
 test: $(STAMP)
 	$(BIN)/ruff check .
