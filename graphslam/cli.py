@@ -312,6 +312,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from graphslam.studies.progress import stage
 
     scenario = load_scenario(args.scenario)
+    # Checked before the work: the folders are made, a folder is not a file name.
+    for flag, target in (("--out", args.out), ("--figure", args.figure)):
+        if target is None:
+            continue
+        if Path(target).is_dir():
+            raise ValueError(f"{flag} {target}: is a folder; give the file to write")
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
     with stage(_progress, "simulate"):
         log = scenario.simulate(seed=args.seed)
     path = write_log(log, args.out)

@@ -245,3 +245,19 @@ def test_console_script_exit_codes(summer_csv, tmp_path):
     assert bad.returncode == 2
     assert bad.stderr.count("\n") == 1
     assert "Traceback" not in bad.stderr
+
+
+def test_simulate_makes_the_folders_of_its_outputs_and_refuses_a_folder(tmp_path, capsys):
+    """On a fresh clone `out/` does not exist: simulate writes into new folders (it failed
+    with an HDF5 error), and an --out that is a folder is one line, exit 2, before any work."""
+    out = tmp_path / "out" / "tour" / "mission.nc"
+    figure = tmp_path / "out" / "figs" / "mission.png"
+    assert main(["simulate", "seed-4.1-nav-correction", "--out", str(out),
+                 "--figure", str(figure)]) == 0  # fmt: skip
+    assert out.stat().st_size > 0
+    assert figure.stat().st_size > 0
+    capsys.readouterr()
+    assert main(["simulate", "seed-4.1-nav-correction", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "is a folder" in err[0]
