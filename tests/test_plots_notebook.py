@@ -1,4 +1,4 @@
-"""The notebooks' helpers: a log's prefix, mission-relative coordinates, plans framed on the tracks."""
+"""The notebooks' helpers: a log's prefix, mission-relative coordinates, framed plans."""
 
 from __future__ import annotations
 
@@ -77,7 +77,8 @@ def test_mission_frame_is_metres_from_the_start_fix(logs):
         origin_longitude_deg=log.meta["origin_longitude_deg"],
     )
     np.testing.assert_allclose([east, north], [frame.east0_m, frame.north0_m], atol=1e-6)
-    assert frame.where.startswith("32°48.") and frame.where.endswith(" W")
+    assert frame.where.startswith("32°48.")
+    assert frame.where.endswith(" W")
 
 
 def test_plan_is_framed_on_the_tracks_not_on_a_far_off_contact(logs):
@@ -93,7 +94,8 @@ def test_plan_is_framed_on_the_tracks_not_on_a_far_off_contact(logs):
     frame = MissionFrame.of(log)
     x, _ = frame.xy(log.truth.track.east_m, log.truth.track.north_m)
     lo, hi = ax.get_xlim()
-    assert lo <= x.min() and hi >= x.max()
+    assert lo <= x.min()
+    assert hi >= x.max()
     assert hi - lo < 500.0, (lo, hi)
     assert "east of the start" in ax.get_xlabel()
     plt.close(ax.figure)
@@ -104,5 +106,6 @@ def test_frame_limits_keep_a_long_mission_long():
     frame_limits(ax, [0.0, 2000.0], [0.0, 100.0])
     (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
     assert x1 - x0 > 3 * (y1 - y0)
-    assert x0 < 0.0 < 2000.0 < x1 and y0 < 0.0 < 100.0 < y1
+    assert x0 < 0.0 < 2000.0 < x1
+    assert y0 < 0.0 < 100.0 < y1
     plt.close(fig)
