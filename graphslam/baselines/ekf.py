@@ -757,28 +757,29 @@ class AbeEkf:
     """The ABE EKF as an :class:`~graphslam.baselines.contract.Estimator`.
 
     Consistency. Position: over 20 seeds of sab-transit-segment its ANEES
-    is 0.676, inside [0.675, 1.388] (``benchmarks/consistency_mc.py --method
-    abe-ekf``; the start fix's error dominates: dead reckoning 0.758, the
-    smoother 0.703). Contacts: with the true profile they are consistent
-    (the uniform world of ``tests/test_graph.py`` for 90 s, 10 seeds:
-    contact ANEES 0.89 in [0.67, 1.39]); where the profile is estimated
-    they are not, by construction. An EKF linearizes each detection once,
-    at the estimate of its time, and the contact depth and the EOF
-    coefficients trade off along a weakly observable direction; detections
-    linearized at different estimates of the same unobservable quantity add
-    information the data do not hold (the EKF-SLAM inconsistency: Julier
-    and Uhlmann 2001; Huang, Mourikis and Roumeliotis 2010), where the
-    smoother relinearizes every factor. Measured on the same 20 seeds:
-    contact ANEES 1.91 against [0.82, 1.20] (the smoother 0.94, and 0.97
-    without its seabed factors); the mean NIS of the sonar updates stays
-    near its 3 dof (2.7 on the worst seeds), so the association is not the
-    cause, and iterating every update (IEKF), which still linearizes each
-    detection at the estimate of its own time, made it worse (15 against 5
-    on the four worst seeds).
-    Along rays launched upward that turn near the surface (seed-4.1 with
-    the sonar at 60 m, seeds 1–10) one contact in ten still ends 150 m
-    shallow at 6σ (contact ANEES 4.0; 30.6 before contacts started as the
-    smoother's; the smoother 3.5).
+    is 0.674 against [0.675, 1.388] (``benchmarks/consistency_mc.py --method
+    abe-ekf``): just below, as the start fix's error, the same 20 draws for
+    every method, dominates (dead reckoning 0.758, the smoother 0.701).
+    Contacts: with the true profile they are consistent (the uniform world
+    of ``tests/test_graph.py`` for 90 s, 10 seeds: contact ANEES 0.89 in
+    [0.67, 1.39]); where the profile is estimated they are not, by
+    construction. An EKF linearizes each detection once, at the estimate of
+    its time, and the contact depth and the EOF coefficients trade off
+    along a weakly observable direction; detections linearized at different
+    estimates of the same unobservable quantity add information the data do
+    not hold (the EKF-SLAM inconsistency: Julier and Uhlmann 2001; Huang,
+    Mourikis and Roumeliotis 2010), where the smoother relinearizes every
+    factor. Measured on the same 20 seeds: contact ANEES 1.96 against
+    [0.82, 1.20] (the smoother 0.92; 0.97 without its seabed factors, with
+    the static sonar of format 1.0); the mean NIS of the sonar updates
+    stays near its 3 dof (2.7 on the worst seeds), so the association is
+    not the cause, and iterating every update (IEKF), which still
+    linearizes each detection at the estimate of its own time, made it
+    worse (15 against 5 on the four worst seeds). Along rays launched
+    upward that turn near the surface (seed-4.1 with the sonar at 60 m,
+    seeds 1–10) one contact in ten still ends 150 m shallow at 6σ (contact
+    ANEES 4.0; 30.6 before contacts started as the smoother's; the
+    smoother 3.5).
 
     Examples
     --------

@@ -416,9 +416,9 @@ class FastSlam:
     step (and weight by its predictive likelihood); g_cov is the same in
     every particle (it depends on no particle's data). Now: 0.77 and 1.06
     there, inside [0.56, 1.57] and [0.67, 1.39]; over 20 seeds of
-    sab-transit-segment position 0.673 against [0.675, 1.388] (just below,
-    as the EKF's 0.676 and dead reckoning's 0.758: the start fix's error,
-    the same draws for every method, dominates) and contacts 1.54 against
+    sab-transit-segment position 0.668 against [0.675, 1.388] (just below,
+    as the EKF's 0.674: the start fix's error, the same draws for every
+    method, dominates; dead reckoning 0.758) and contacts 1.59 against
     [0.82, 1.20]. Not consistent by construction there: the contacts
     cannot refine the shared profile, whose error (on some seeds the true
     profile lies 3–5 prior σ out along an EOF) they inherit through the

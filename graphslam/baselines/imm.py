@@ -163,10 +163,10 @@ class Imm:
 
     Consistency: its model filters are ABE EKFs, with their linearization
     (:class:`~graphslam.baselines.ekf.AbeEkf`). Over 20 seeds of
-    sab-transit-segment the position ANEES is 0.674 against [0.675, 1.388]
-    (just below, as the EKF's 0.676 and dead reckoning's 0.758: the start
-    fix's error, the same 20 draws for every method, dominates) and the
-    contact ANEES 1.83 against [0.82, 1.20], for the EKF's reason.
+    sab-transit-segment the position ANEES is 0.673 against [0.675, 1.388]
+    (just below, as the EKF's 0.674: the start fix's error, the same 20
+    draws for every method, dominates; dead reckoning 0.758) and the
+    contact ANEES 1.88 against [0.82, 1.20], for the EKF's reason.
     """
 
     name = "imm"
