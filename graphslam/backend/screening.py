@@ -84,6 +84,7 @@ FAULT_TYPES: Mapping[str, str] = {
     "cast_contradicts_velocimeter_kept": "kept with a warning (no other cast in its group)",
     "no_eigenray": "detection unused or its factor inactive at the estimate",
     "huber_downweighted": "kept, down-weighted by the Huber kernel",
+    "outlier_rejected": "detection not used by a filter (its update's NIS beyond outlier_nis)",
     "unassociated_detection": "unlabelled detection in no factor (false alarm or not confirmed)",
 }
 
