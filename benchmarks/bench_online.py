@@ -15,8 +15,8 @@ Examples::
     .venv/bin/python benchmarks/bench_online.py --scenario sab-transit --pings 4800 \\
         --methods fixed-lag --json out/bench_online.json
 
-The preset's mission is cut to its first ``--pings`` pings when given (the
-sensors kept one second beyond the last).
+The preset's mission is cut to its first ``--pings`` pings when given
+(:func:`graphslam.plots.notebook.log_until`: the log as it stood then).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import io
 import json
 import pstats
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -35,40 +34,8 @@ from graphslam.acoustics._fastray import warm_up
 from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
 from graphslam.backend.metrics import metrics
 from graphslam.baselines.contract import FIXED_LAG_S
+from graphslam.plots.notebook import log_until
 from graphslam.scenarios.config import load_scenario
-
-
-def first_pings(log, n: int):
-    """The log cut after ping ``n - 1`` (sensors kept 1 s beyond it), truth aligned."""
-    if n >= len(log.pings):
-        return log
-    t_end = float(log.pings.time_s[n - 1]) + 1.0
-    det = log.detections.ping_index < n
-    fan = log.fan.ping_index < n
-
-    def upto(table):
-        return table.select(table.time_s <= t_end)
-
-    tr = log.truth
-    truth = replace(
-        tr,
-        track=upto(tr.track),
-        association=tr.association.select(det),
-        ssp_speed_mps=tr.ssp_speed_mps[:n],
-        fan_east_m=tr.fan_east_m[fan],
-        fan_north_m=tr.fan_north_m[fan],
-        fan_depth_m=tr.fan_depth_m[fan],
-    )
-    return replace(
-        log,
-        ins=upto(log.ins),
-        depth=upto(log.depth),
-        velocimeter=upto(log.velocimeter),
-        pings=log.pings.select(np.arange(n)),
-        detections=log.detections.select(det),
-        fan=log.fan.select(fan),
-        truth=truth,
-    )
 
 
 def _accuracy(log, est) -> dict:
@@ -87,8 +54,8 @@ def run(args) -> dict:
     t0 = time.perf_counter()
     compile_s = warm_up()
     log = load_scenario(args.scenario).simulate(seed=args.seed)
-    if args.pings:
-        log = first_pings(log, args.pings)
+    if args.pings and args.pings < len(log.pings):
+        log = log_until(log, args.pings)
     out = {
         "scenario": args.scenario,
         "seed": args.seed,
