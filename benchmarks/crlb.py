@@ -1,0 +1,208 @@
+"""Monte-Carlo RMSE of every method beside the posterior Cramér–Rao bound, per quantity.
+
+For each seed the scenario is simulated once; the posterior CRB of the
+batch smoother's graph at the truth is computed twice
+(:func:`graphslam.backend.crlb.posterior_crb`): with the noise the
+smoother's factors assume ("model") and with the noise the simulator draws
+("true"; how each source is treated is printed under the table and is
+:data:`~graphslam.backend.crlb.TRUE_NOISE_NOTES`); then every method named
+by ``--methods`` (registry names of :data:`graphslam.baselines.contract.METHODS`)
+runs on the log with its defaults (the baselines with the smoother's shared
+settings, :func:`~graphslam.baselines.contract.estimator_for`) and is scored by
+:func:`graphslam.backend.metrics.metrics`.
+
+Over the seeds, each quantity's RMSE is √(mean of the per-seed metric²)
+(final errors, or per-seed RMS values) and its bound √(mean of the per-seed
+CRB) over the same seeds; the table gives both and RMSE/√CRB against each
+bound. A ratio near 1 is an efficient estimator of that model; below 1
+against the model's bound means the model's noise is inflated.
+
+Seeds: ``--seeds N`` spawns N from ``SeedSequence(2026)`` (those of
+``benchmarks/consistency_mc.py``), default 20, the fewest for a claim;
+fewer for a quick look. ``--seed-list`` takes given seeds instead.
+
+Usage:  python benchmarks/crlb.py [--scenario seed-4.1-nav-correction]
+        [--methods batch abe-ekf] [--seeds 20 | --seed-list 41 1 2] [--jobs 1]
+        [--config JSON] [--json out/crlb.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed
+
+from graphslam.backend.config import SmootherConfig
+from graphslam.backend.crlb import TRUE_NOISE_NOTES, posterior_crb
+from graphslam.backend.metrics import metrics
+from graphslam.backend.screening import screen
+from graphslam.baselines.contract import METHODS, estimator_for
+from graphslam.scenarios.config import load_scenario
+
+# (metric name, printed label, unit)
+QUANTITIES = (
+    ("position_rmse_m", "position RMS over pings", "m"),
+    ("position_final_error_m", "final position", "m"),
+    ("bias_rmse_mps", "drift β RMS over pings", "m/s"),
+    ("bias_final_error_mps", "final drift β", "m/s"),
+    ("contact_horizontal_rmse_m", "contact horizontal", "m"),
+    ("contact_depth_rmse_m", "contact depth", "m"),
+    ("ssp_rms_mps", "SSP over the column", "m/s"),
+    ("ssp_final_rms_mps", "SSP at the last ping", "m/s"),
+)
+
+
+def one_seed(scenario: str, seed: int, methods: list[str], options: dict) -> dict:
+    """CRB (model and true noise) and every method's metrics on one simulated log."""
+    log = load_scenario(scenario).simulate(seed=seed)
+    config = SmootherConfig().with_options(**options)
+    t0 = time.perf_counter()
+    crb = posterior_crb(log, config)
+    out = {
+        "seed": seed,
+        "n_pings": len(log.pings),
+        "crb_time_s": time.perf_counter() - t0,
+        "crb": {name: b.sqrt_crb for name, b in crb.bounds.items()},
+        "crb_info": crb.info,
+        "methods": {},
+    }
+    for name in methods:
+        t0 = time.perf_counter()
+        est = estimator_for(name, config).estimate(log)
+        run_s = time.perf_counter() - t0
+        scored = log if est.time_s.size == len(log.pings) else screen(log)[0]
+        m = metrics(scored, est)
+        out["methods"][name] = {q: m[q] for q, _, _ in QUANTITIES} | {"run_time_s": run_s}
+    return out
+
+
+def _mean_square(values) -> float:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    return float(np.mean(v**2)) if v.size else math.nan
+
+
+def summarize(runs: list[dict], methods: list[str]) -> dict:
+    """Per quantity: √CRB of each bound, and each method's RMSE and ratios, over the seeds."""
+    out = {}
+    for q, _, _ in QUANTITIES:
+        row = {
+            f"sqrt_crb_{b}": math.sqrt(_mean_square(r["crb"][b][q] for r in runs))
+            for b in ("model", "true")
+        }
+        for name in methods:
+            pairs = [
+                (r["methods"][name][q], r["crb"]["model"][q], r["crb"]["true"][q]) for r in runs
+            ]
+            pairs = [p for p in pairs if all(x is not None and math.isfinite(x) for x in p)]
+            rmse = math.sqrt(_mean_square(p[0] for p in pairs)) if pairs else math.nan
+            model = math.sqrt(_mean_square(p[1] for p in pairs)) if pairs else math.nan
+            true = math.sqrt(_mean_square(p[2] for p in pairs)) if pairs else math.nan
+            row[name] = {
+                "rmse": rmse,
+                "ratio_model": rmse / model if model > 0 else math.nan,
+                "ratio_true": rmse / true if true > 0 else math.nan,
+                "n_seeds": len(pairs),
+            }
+        out[q] = row
+    return out
+
+
+def _f(x: float, spec: str = ".3g") -> str:
+    if x is None or not math.isfinite(x):
+        return "—"
+    return format(x, spec)
+
+
+def table(summary: dict, methods: list[str]) -> str:
+    """A Markdown table: quantity × (√CRB model, √CRB true, each method's RMSE and ratios)."""
+    heads = ["quantity", "√CRB model", "√CRB true"]
+    for name in methods:
+        heads += [f"{name} RMSE", "×model", "×true"]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    for q, label, unit in QUANTITIES:
+        row = summary[q]
+        cells = [f"{label} ({unit})", _f(row["sqrt_crb_model"]), _f(row["sqrt_crb_true"])]
+        for name in methods:
+            m = row[name]
+            cells += [_f(m["rmse"]), _f(m["ratio_model"], ".2f"), _f(m["ratio_true"], ".2f")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="seed-4.1-nav-correction")
+    ap.add_argument(
+        "--methods",
+        nargs="+",
+        default=["batch", "abe-ekf"],
+        choices=list(METHODS),
+        help="methods to score beside the bound",
+    )
+    ap.add_argument("--seeds", type=int, default=20, help="spawned seeds (20+ for a claim)")
+    ap.add_argument("--seed-list", type=int, nargs="+", help="these seeds instead of spawned ones")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument(
+        "--config",
+        default="{}",
+        help="SmootherConfig options as JSON (the bounded graph and every method take them), "
+        'e.g. {"seabed.roughness_m": 6}',
+    )
+    ap.add_argument("--json", default="out/crlb.json", help="where the report goes")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    if args.seeds < 1 and not args.seed_list:
+        ap.error("--seeds must be at least 1")
+    seeds = args.seed_list or [
+        int(s.generate_state(1)[0]) for s in np.random.SeedSequence(2026).spawn(args.seeds)
+    ]
+    options = json.loads(args.config)
+    runs = Parallel(n_jobs=args.jobs)(
+        delayed(one_seed)(args.scenario, s, args.methods, options) for s in seeds
+    )
+    summary = summarize(runs, args.methods)
+    report = {
+        "scenario": args.scenario,
+        "commit": _commit(),
+        "seeds": seeds,
+        "methods": args.methods,
+        "config": options,
+        "summary": summary,
+        "true_noise_notes": dict(TRUE_NOISE_NOTES),
+        "runs": runs,
+    }
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    rough = [r["crb_info"]["seabed_roughness_m"] for r in runs]
+    floor = [r["crb_info"]["ssp_representation_rms_mps"] for r in runs]
+    print(f"{args.scenario}, {len(seeds)} seeds, commit {report['commit']}")
+    print(table(summary, args.methods))
+    print(
+        f"true-noise seabed roughness (RMS about the patch planes) {np.mean(rough):.2f} m "
+        f"(seeds {min(rough):.2f}-{max(rough):.2f}); EOF representation residual of the true "
+        f"profile over the column {np.mean(floor):.2f} m/s (in both SSP bounds)"
+    )
+    for key, note in TRUE_NOISE_NOTES.items():
+        print(f"- {key}: {note}")
+    print(f"report: {out}")
+
+
+if __name__ == "__main__":
+    main()
