@@ -33,6 +33,7 @@ import json
 import logging
 import math
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -80,6 +81,7 @@ def one_seed(scenario: str, seed: int, methods: list[str], options: dict) -> dic
         scored = log if est.time_s.size == len(log.pings) else screen(log)[0]
         m = metrics(scored, est)
         out["methods"][name] = {q: m[q] for q, _, _ in QUANTITIES} | {"run_time_s": run_s}
+    print(f"seed {seed}: {len(log.pings)} pings done", file=sys.stderr, flush=True)
     return out
 
 
