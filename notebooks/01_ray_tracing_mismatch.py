@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -20,6 +22,10 @@
 # summer shelf-break profile, and repeats the seed's §3.3 demonstration
 # (Fig. 8): the same returns inverted with an outdated offshore profile put
 # the seabed in the wrong place.
+#
+# The default size draws the section every 0.5 nmi, the fan in 1° steps and
+# the seed's full mismatch scan; `GRAPHSLAM_NOTEBOOK_SIZE=tiny` (what CI
+# runs) coarsens all three.
 
 # %%
 import os
@@ -34,11 +40,12 @@ from graphslam.scenarios.transit import SabTransitWorld
 from graphslam.studies.mismatch import MismatchConfig, run_mismatch
 
 # %% tags=["parameters"]
-SIZE = os.environ.get("GRAPHSLAM_NOTEBOOK_SIZE", "small")  # "small" (CI) or "full"
+SIZE = os.environ.get("GRAPHSLAM_NOTEBOOK_SIZE", "default")  # "default" or "tiny" (CI)
 
 # %%
-FULL = SIZE == "full"
+FULL = SIZE not in ("tiny", "small")  # tiny: coarse section, fan and mismatch scan
 world = SabTransitWorld.build(np.random.default_rng(6))
+print(f"size {SIZE!r}")
 
 # %% [markdown]
 # ## The transit: sound-speed section and profiles (Figs. 6–7)
@@ -115,3 +122,9 @@ print(f"The seed reports 381 m against 210 m at this point with its own profiles
       f"{result.hit_range_m[worst]:.0f} m range (launched "
       f"{np.degrees(result.launch_elevation_rad[worst]):+.1f} deg): the size of the mismatch "
       "error depends on where in the fan one looks.")
+checks = {
+    "true_depth_m": float(true_d),
+    "perceived_depth_m": float(seen_d),
+    "worst_fan_error_m": float(np.nanmax(err)),
+    "speed_span_at_probe_mps": float(hi - lo),
+}

@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -19,9 +21,15 @@
 # and their probabilities follow the manoeuvre. The factor-graph smoother
 # needs no motion model: the INS odometry carries the turns. This notebook
 # runs both (and the single-model ABE EKF and dead reckoning) on the seed's
-# §5.1 mission — straight legs joined by a left and a right turn — and shows
-# the IMM's mode probabilities against the true manoeuvre. The full size is
-# the seed-sized preset; the small size (CI) short legs and short turns.
+# §5.1 mission — 150 s legs joined by a 90° right and a 120° left turn at
+# 1.5°/s, 20 contacts — and shows the IMM's mode probabilities against the
+# true manoeuvre.
+#
+# The default size is the preset itself (394 pings; about 1.5 minutes here).
+# The smoother runs as the batch smoother, whose estimate is the one online
+# iSAM2 ends with, in a fraction of iSAM2's time. `GRAPHSLAM_NOTEBOOK_SIZE=tiny`
+# (what CI runs) has 3 s legs and 9° turns: it exercises the code and shows
+# nothing.
 
 # %%
 import os
@@ -31,36 +39,38 @@ import numpy as np
 
 from graphslam.backend.graph import SmootherConfig
 from graphslam.backend.metrics import metrics, truth_estimate
-from graphslam.plots.estimate import plot_track
+from graphslam.plots.notebook import method_colour, plot_plan
 from graphslam.scenarios.config import scenario_with_overrides
 from graphslam.studies.run import METHODS
 
 # %% tags=["parameters"]
-SIZE = os.environ.get("GRAPHSLAM_NOTEBOOK_SIZE", "small")  # "small" (CI) or "full"
-SEED = 1
+SIZE = os.environ.get("GRAPHSLAM_NOTEBOOK_SIZE", "default")  # "default" or "tiny" (CI)
+SEED = None  # None: the preset's own seed (51)
 
 # %%
-FULL = SIZE == "full"
-overrides = {} if FULL else {
+TINY = SIZE in ("tiny", "small")
+overrides = {
     "trajectory": {"leg_durations_s": [3.0, 3.0, 3.0], "heading_changes_deg": [9.0, -9.0]},
     "world": {"n_contacts": 2},
-}
+} if TINY else {}
 scenario = scenario_with_overrides("seed-5.1-manoeuvre", overrides)
 log = scenario.simulate(seed=SEED)
-methods = ["dead-reckoning", "abe-ekf", "imm", "isam2"]
+methods = ["dead-reckoning", "abe-ekf", "imm", "batch"]
 config = SmootherConfig()
 estimates = {m: METHODS[m](log, config, None) for m in methods}
 scores = {m: metrics(log, est) for m, est in estimates.items()}
 truth = truth_estimate(log)
-print(f"{len(log.pings)} pings over {log.pings.time_s[-1]:.0f} s, "
-      f"{len(log.detections)} detections of {len(log.truth.contacts)} contacts")
+print(f"size {SIZE!r}, seed {log.meta['seed']}: {len(log.pings)} pings over "
+      f"{log.pings.time_s[-1]:.0f} s, {len(log.detections)} detections of "
+      f"{len(log.truth.contacts)} contacts")
+print("Run time: " + ", ".join(f"{m} {s['run_time_s']:.0f} s" for m, s in scores.items()))
 
 # %% [markdown]
 # ## Plan view
 
 # %%
-ax = plot_track(log, estimates)
-ax.set_title("seed 5.1 manoeuvre")
+ax = plot_plan(log, estimates, n_ellipses=0, contacts_of=("batch",))
+ax.set_title(f"seed 5.1 manoeuvre: {len(log.pings)} pings (x: the smoother's contacts)")
 plt.show()
 
 # %% [markdown]
@@ -105,15 +115,30 @@ for j, name in enumerate(names):
 
 # %% [markdown]
 # ## Position error against time
+#
+# Left: the 3-D error against the truth. Right: the horizontal error *since
+# the fix* (the error at a ping minus that at the first ping) of the fused
+# methods, which removes the start fix's offset — common to all of them and
+# beyond any contact's reach — and leaves what the methods differ in.
+# Shaded: the turns.
 
 # %%
-fig, ax = plt.subplots(figsize=(10, 4))
+fig, (ax, ax_d) = plt.subplots(1, 2, figsize=(14, 4), layout="constrained")
 for i, (name, est) in enumerate(estimates.items()):
-    err = np.linalg.norm(est.position_m - truth.position_m, axis=1)
-    ax.plot(est.time_s, err, color=f"C{i}", label=name)
-ax.set(xlabel="time (s)", ylabel="3-D position error (m)")
-ax.grid(alpha=0.3)
-ax.legend()
+    d = est.position_m - truth.position_m
+    style = {"color": method_colour(name, i), "ls": "--" if name == "dead-reckoning" else "-",
+             "label": name}
+    ax.plot(est.time_s, np.linalg.norm(d, axis=1), **style)
+    if name != "dead-reckoning":
+        ax_d.plot(est.time_s, np.linalg.norm(d[:, :2] - d[0, :2], axis=1), **style)
+for a in (ax, ax_d):
+    a.fill_between(imm.time_s, 0, 1, where=true_mode != 0, color="0.85", step="mid",
+                   transform=a.get_xaxis_transform(), zorder=0)
+    a.grid(alpha=0.3)
+    a.legend(fontsize=8)
+ax.set(xlabel="time (s)", ylabel="3-D position error (m)", title="position error")
+ax_d.set(xlabel="time (s)", ylabel="horizontal error since the fix (m)",
+         title="since the fix (fused methods)")
 plt.show()
 
 # %%
@@ -128,6 +153,25 @@ print(f"Lowest position RMSE: {ranked[0]} ({scores[ranked[0]]['position_rmse_m']
 gain = scores["abe-ekf"]["position_rmse_m"] - scores["imm"]["position_rmse_m"]
 print(f"The IMM is {abs(gain):.2f} m {'better' if gain > 0 else 'worse'} than the single-model "
       "ABE EKF in position RMSE.")
-lead = scores["imm"]["position_rmse_m"] - scores["isam2"]["position_rmse_m"]
-print(f"The smoother (isam2) {'beats' if lead > 0 else 'loses to'} the IMM by {abs(lead):.2f} m "
+lead = scores["imm"]["position_rmse_m"] - scores["batch"]["position_rmse_m"]
+print(f"The smoother (batch) {'beats' if lead > 0 else 'loses to'} the IMM by {abs(lead):.2f} m "
       "of position RMSE" + (": here the baseline wins." if lead <= 0 else "."))
+fix_error = float(np.linalg.norm(estimates["dead-reckoning"].position_m[0, :2]
+                                 - truth.position_m[0, :2]))
+print(f"The start fix is {fix_error:.2f} m off, and no contact can remove that offset: it is the "
+      "floor under every method's error; dead reckoning ends "
+      f"{scores['dead-reckoning']['position_final_error_m']:.0f} m off.")
+turn_pings = true_mode != 0
+turn_err = {n: float(np.sqrt(np.mean(np.sum(
+    (e.position_m[turn_pings] - truth.position_m[turn_pings]) ** 2, axis=1))))
+    for n, e in estimates.items()} if turn_pings.any() else {}
+if turn_err:
+    print("Position RMSE over the turning pings only: " + ", ".join(
+        f"{n} {v:.2f} m" for n, v in turn_err.items()) + ".")
+checks = {
+    "n_pings": len(log.pings),
+    "correct_mode_fraction": float(hit.mean()),
+    "mean_mu_of_true_mode": {names[j]: float(mu[true_mode == j, j].mean())
+                             for j in range(len(names)) if (true_mode == j).any()},
+    "position_rmse_m": {n: s["position_rmse_m"] for n, s in scores.items()},
+}
