@@ -25,9 +25,11 @@ import numpy as np
 
 from graphslam.acoustics.measurement import fls_many
 from graphslam.acoustics.model import (
+    NO_TRACK,
     FlsArrival,
     SspModel,
     acoustic_error,
+    acoustic_error_tracked,
     velocimeter_error,
 )
 from graphslam.factors.keys import A, L, X
@@ -67,19 +69,41 @@ class LastPoint:
 
 
 class AcousticEvaluation:
-    """:func:`acoustic_error` of one arrival, remembering its last point.
+    """:func:`acoustic_error` of one arrival, remembering its last point and its eigenray.
 
     Calling it with the point it was last called with returns the stored
     result: LM linearizes where it has just evaluated the error, and the
     fault report evaluates the final estimate the solver evaluated last.
     ``stats`` counts the eigenray evaluations actually made.
+
+    With ``track_branches`` (default) each evaluation continues the eigenray
+    of the last successful one, as :class:`AcousticBlock`'s
+    ``track_branches`` does (:func:`acoustic_error_tracked`): the return leg
+    (or the only one) by Newton from its last launch angle on the same
+    branch, the outbound leg of a moving sonar from the return leg's new
+    launch angle on that branch; the full search of every branch, nearest
+    the measurement, where a ray is lost, and at the first evaluation or
+    the one after an evaluation without an eigenray. A solver's points move
+    little from one linearization to the next, so this is the full search's
+    eigenray at a fraction of its cost; it differs only where another
+    branch has become nearer the measurement than the one followed.
+    ``track_branches=False`` is the full search at every point.
     """
 
-    __slots__ = ("arrival", "model", "stats", "_last")
+    __slots__ = ("arrival", "model", "stats", "track_branches", "_last", "_track")
 
-    def __init__(self, arrival: FlsArrival, model: SspModel, stats: FactorStats | None = None):
+    def __init__(
+        self,
+        arrival: FlsArrival,
+        model: SspModel,
+        stats: FactorStats | None = None,
+        *,
+        track_branches: bool = True,
+    ):
         self.arrival, self.model, self.stats = arrival, model, stats
+        self.track_branches = track_branches
         self._last = LastPoint()
+        self._track = NO_TRACK  # (up, n_turns, launch |θ|) of the last eigenray
 
     @staticmethod
     def _point(sonar, contact, coefficients) -> bytes:
@@ -92,13 +116,24 @@ class AcousticEvaluation:
         point = self._point(sonar, contact, coefficients)
         return self._last.get(point, lambda: self._compute(sonar, contact, coefficients))
 
-    def prime(self, sonar: np.ndarray, contact: np.ndarray, coefficients, result) -> None:
+    def prime(self, sonar: np.ndarray, contact: np.ndarray, coefficients, result, track=None):
         """Hold ``result`` (computed elsewhere, e.g. by :class:`AcousticBlock`) as the
-        evaluation at this point."""
+        evaluation at this point; ``track``, when given, is its eigenray
+        ``(up, n_turns, launch |θ|)`` (:data:`NO_TRACK`: none) for the next one to
+        continue."""
         self._last.prime(self._point(sonar, contact, coefficients), result)
+        if track is not None:
+            self._track = track
 
     def _compute(self, sonar, contact, coefficients):
-        result = acoustic_error(self.arrival, self.model, sonar, contact, coefficients)
+        if self.track_branches:
+            *result, branch = acoustic_error_tracked(
+                self.arrival, self.model, sonar, contact, coefficients, self._track
+            )
+            self._track = NO_TRACK if branch is None else branch
+            result = tuple(result)
+        else:
+            result = acoustic_error(self.arrival, self.model, sonar, contact, coefficients)
         if self.stats is not None:
             self.stats.evaluations += 1
             self.stats.inactive += int(not result[4])
@@ -216,7 +251,8 @@ class AcousticBlock:
     take (a point outside its profile, zero range) go through the term's
     own :class:`AcousticEvaluation`, which also raises what the factor
     would raise. The last point's evaluation is kept: LM linearizes where
-    it has just evaluated the error.
+    it has just evaluated the error; :meth:`store` leaves it, and its
+    eigenray, with each term's evaluation.
 
     With ``track_branches`` (default) each term continues the eigenray of
     its previous evaluation: Newton from that launch angle on the same
@@ -286,6 +322,7 @@ class AcousticBlock:
         self._point: bytes | None = None
         self._result = None
         self._inputs = None  # (sonar, contact, coefficients) of the last evaluation
+        self._branches = None  # (up, turns, launch |θ|) of the last evaluation's eigenrays
 
     def __len__(self) -> int:
         return len(self.terms)
@@ -329,8 +366,10 @@ class AcousticBlock:
             np.maximum(rx[:, 2], contact[:, 2]), self._measured[:, 1], tau_hint,
             self._sigma_tau, self._sigma_theta, track=self._track,
         )  # fmt: skip
+        # The return legs' eigenrays (a lost outbound leg marks its row below).
+        self._branches = (up, turns, np.abs(meas[:, 1]))
         if self.track_branches:
-            self._track = (up, turns, np.abs(meas[:, 1]))
+            self._track = self._branches
         if moving.size:
             m = moving
             # Outbound legs on their return leg's branch: Newton from its launch angle.
@@ -414,12 +453,20 @@ class AcousticBlock:
         """Leave each term's evaluation holding its result at ``values`` (as its factor would)."""
         err, h_sonar, h_contact, h_coeff, ok = self.evaluate(values)
         sonar, contact, coeffs = self._inputs  # the very vectors of values, gathered
+        up, turns, theta = self._branches
         for i, t in enumerate(self.terms):
             p = self._profile[i]
             k = self._k[p]
             result = (err[i].copy(), h_sonar[i].copy(), h_contact[i].copy(),
                       h_coeff[i, :, :k].copy(), bool(ok[i]))  # fmt: skip
-            t.evaluation.prime(sonar[i], contact[i], coeffs[p], result)
+            # Its eigenray for the term's next evaluation to continue (a row on the
+            # term's own path set its own).
+            track = None
+            if up[i] >= 0:
+                track = (int(up[i]), int(turns[i]), float(theta[i]))
+            elif up[i] == -1:
+                track = NO_TRACK
+            t.evaluation.prime(sonar[i], contact[i], coeffs[p], result, track)
 
 
 def velocimeter_factor(

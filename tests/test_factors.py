@@ -164,7 +164,8 @@ def test_acoustic_factor_reuses_only_an_evaluation_at_the_same_point():
     e_there = factor.unwhitenedError(there)
     assert stats.evaluations == 2
     assert not np.allclose(e_here, e_there)
-    assert_allclose(factor.unwhitenedError(here), e_here, rtol=0, atol=0)
+    # Computed again (the eigenray continued from `there`: the same one, to round-off).
+    assert_allclose(factor.unwhitenedError(here), e_here, rtol=0, atol=1e-11)
     assert stats.evaluations == 3
     fresh = acoustic_factor(0, 0, arrival, MODEL).linearize(here)
     assert_allclose(lin_here.jacobian()[0], fresh.jacobian()[0], rtol=0, atol=0)
@@ -440,3 +441,143 @@ def test_acoustic_block_raises_what_its_factor_raises():
     with pytest.raises(ValueError, match="range_m") as got:
         AcousticBlock([term]).error(values)
     assert str(got.value) == str(ref.value)
+
+
+class _KernelCalls:
+    """Counts the Python-side calls of the full search and of the tracked kernel, and how
+    many tracked calls continued their branch (count -1) rather than searching afresh."""
+
+    def __init__(self, monkeypatch):
+        from graphslam.acoustics import _fastray
+
+        self.full = self.continued = self.lost = 0
+        full, tracked = _fastray._fls_kernel, _fastray._fls_tracked
+
+        def count_full(*args):
+            self.full += 1
+            return full(*args)
+
+        def count_tracked(*args):
+            out = tracked(*args)
+            if out[0] == -1:
+                self.continued += 1
+            else:
+                self.lost += 1
+            return out
+
+        monkeypatch.setattr(_fastray, "_fls_kernel", count_full)
+        monkeypatch.setattr(_fastray, "_fls_tracked", count_tracked)
+
+
+def _moving(arrival):
+    """The arrival seen by a sonar that moved 3 m during the echo (two legs)."""
+    return replace(arrival, transmit_offset_m=(0.4, -0.2, 0.1), receive_offset_m=(2.9, 1.1, 0.4))
+
+
+def _assert_same(got, ref, atol=1e-9):
+    assert got[4] == ref[4]
+    for a, b in zip(got[:4], ref[:4], strict=True):
+        assert_allclose(a, b, rtol=0, atol=atol)
+
+
+@pytest.mark.parametrize("moving", [False, True], ids=["static", "moving"])
+def test_tracked_evaluation_is_the_full_search_after_small_moves(monkeypatch, moving):
+    """Continuing the last eigenray gives the full search's error and Jacobians (to 1e-9)
+    along a solver-like sequence of small moves of sonar, contact and coefficients; after
+    the first evaluation no full search runs (both legs of a moving sonar continued)."""
+    from graphslam.factors.acoustic import AcousticEvaluation
+
+    start = CONTACT + [300.0, 200.0, 0.0]  # its eigenray well inside a smooth stretch of R(θ)
+    arrival = _arrival(contact=start)
+    arrival = _moving(arrival) if moving else arrival
+    assert arrival.moving == moving
+    calls = _KernelCalls(monkeypatch)
+    tracked = AcousticEvaluation(arrival, MODEL)
+    rng = np.random.default_rng(3)
+    sonar, contact, coeff = SONAR.copy(), start, COEFF.copy()
+    for step in range(12):
+        full = calls.full
+        got = tracked(sonar, contact, coeff)
+        # The first: the return leg's full search (the outbound leg continues it); then none.
+        assert calls.full - full == (step == 0)
+        ref = acoustic_error(arrival, MODEL, sonar, contact, coeff)
+        assert ref[4]
+        _assert_same(got, ref)
+        sonar = sonar + rng.normal(0.0, 1.0, 3)
+        contact = contact + rng.normal(0.0, 2.0, 3)
+        coeff = coeff + rng.normal(0.0, 0.2, 3)
+    assert calls.continued == 11 + 12 * moving
+    assert calls.lost == 0
+    # The full search at every point, as before: the reference, bit for bit.
+    full = AcousticEvaluation(arrival, MODEL, track_branches=False)
+    for a, b in zip(full(sonar, contact, coeff), acoustic_error(arrival, MODEL, sonar, contact,
+                                                                coeff), strict=True):  # fmt: skip
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("moving", [False, True], ids=["static", "moving"])
+def test_tracked_evaluation_falls_back_to_the_full_search(monkeypatch, moving):
+    """A ray is lost where its branch no longer reaches the contact from the last launch
+    angle: here the eigenray of the fixture grazes a node, and small moves take its root
+    across that breakpoint of R(θ), out of the interval Newton keeps to; or a branch that
+    cannot reach the contact at all. Each time the full search's eigenray, which the next
+    evaluation continues; an evaluation without an eigenray leaves nothing to continue."""
+    from graphslam.factors.acoustic import AcousticEvaluation
+
+    arrival = _moving(_arrival()) if moving else _arrival()
+    calls = _KernelCalls(monkeypatch)
+    evaluation = AcousticEvaluation(arrival, MODEL)
+    rng = np.random.default_rng(3)
+    sonar, contact, coeff = SONAR.copy(), CONTACT.copy(), COEFF.copy()
+    for _ in range(12):
+        got = evaluation(sonar, contact, coeff)
+        _assert_same(got, acoustic_error(arrival, MODEL, sonar, contact, coeff))
+        sonar = sonar + rng.normal(0.0, 1.0, 3)
+        contact = contact + rng.normal(0.0, 2.0, 3)
+        coeff = coeff + rng.normal(0.0, 0.2, 3)
+    assert calls.lost >= 3
+    assert calls.continued >= 3
+    # An up-going ray without a turn never reaches a contact below the sonar.
+    lost = calls.lost
+    ref = acoustic_error(arrival, MODEL, SONAR, CONTACT, COEFF)
+    evaluation.prime(SONAR + 50.0, CONTACT, COEFF, ref, track=(1, 0, 0.3))
+    _assert_same(evaluation(SONAR, CONTACT, COEFF), ref)
+    assert calls.lost == lost + 1
+
+    # Into a shadow zone and out again: inactive, then the full search afresh.
+    shadow_ssp = SoundSpeedProfile(depth_m=[0.0, 30.0, 60.0], speed_mps=[1500.0, 1540.0, 1500.0])
+    shadow = FlsArrival(
+        two_way_time_s=5.0, elevation_rad=0.0, bearing_rad=0.0, sigma_time_s=1e-4,
+        sigma_elevation_rad=1e-3, sigma_bearing_rad=1e-3, heading_rad=0.0,
+    )  # fmt: skip
+    model = SspModel.fixed(shadow_ssp)
+    evaluation = AcousticEvaluation(shadow, model)
+    seen, hidden = np.array([0.0, 200.0, 50.0]), np.array([0.0, 4000.0, 30.5])
+    sonar = np.array([0.0, 0.0, 30.0])
+    refs = {id(c): acoustic_error(shadow, model, sonar, c) for c in (seen, hidden)}
+    assert refs[id(seen)][4]
+    assert not refs[id(hidden)][4]
+    for contact, full_searches in ((seen, 1), (hidden, 0), (seen, 1)):
+        before = calls.full
+        _assert_same(evaluation(sonar, contact), refs[id(contact)])
+        assert calls.full - before == full_searches
+
+
+def test_acoustic_block_store_leaves_its_eigenrays_to_continue(monkeypatch):
+    """After the block's store each term's evaluation continues the block's eigenray (no
+    full search at the next, nearby point), with the full search's result."""
+    from graphslam.factors.acoustic import AcousticBlock, acoustic_term
+
+    terms = [acoustic_term(0, j, _moving(_arrival()), MODEL) for j in range(2)]
+    values = _values(
+        **{str(X(0)): SONAR, str(A(0)): COEFF}
+        | {str(L(j)): CONTACT + [10.0 * j, 0.0, 0.0] for j in range(2)}
+    )
+    AcousticBlock(terms).store(values)
+    calls = _KernelCalls(monkeypatch)
+    for j, term in enumerate(terms):
+        contact = values.atVector(L(j)) + [2.0, -1.0, 0.5]
+        got = term.evaluation(SONAR, contact, COEFF)
+        _assert_same(got, acoustic_error(term.evaluation.arrival, MODEL, SONAR, contact, COEFF))
+    assert (calls.continued, calls.lost) == (4, 0)
+    assert calls.full == 4  # the references' own

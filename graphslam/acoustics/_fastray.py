@@ -1317,6 +1317,9 @@ def warm_up_kernels(groups=KERNEL_GROUPS) -> WarmUp:
         # measurement.fls_single / _predict_compiled: the profile's own (read-only) nodes.
         _fls_kernel(ssp.depth_m, ssp.speed_mps, np.array([0.0, 0.0, 20.0]), 0.0,
                     np.array([300.0, 0.0, 90.0]), 90.0, nan, nan, 1e-3, 1e-2, -1, -1, 4)
+        # fls_single(track=...): the factor continuing its last eigenray.
+        _fls_tracked(ssp.depth_m, ssp.speed_mps, np.array([0.0, 0.0, 20.0]), 0.0,
+                     np.array([300.0, 0.0, 90.0]), 90.0, nan, nan, 1e-3, 1e-2, 4, 0.1, 1, 0)
     if "fls_many" in groups:
         # measurement.fls_many: every array C-ordered and writable (np.require(..., "W")).
         one, zero = np.ones(1), np.zeros(1)

@@ -353,6 +353,7 @@ def fls_single(
     depth_m=None,
     speed_mps=None,
     branch: tuple[int, int] = (-1, -1),
+    track: tuple[int, int, float] | None = None,
 ):
     """The compiled kernel of :func:`predict_fls_single`, raw: no prediction record.
 
@@ -365,6 +366,14 @@ def fls_single(
     ``(up, n_turns)`` keeps to that branch (the hints choose among its
     eigenrays); ``(-1, -1)``, the default, searches every branch. Invalid
     geometry raises what :func:`predict_fls` raises.
+
+    ``track``, ``(up, n_turns, launch |θ| rad)`` of an earlier call (e.g. at
+    the solver's previous point), continues that branch as :func:`fls_many`'s
+    ``track`` does: Newton from the earlier launch angle on the same branch
+    (``count`` is then -1: the other eigenrays were not searched), the full
+    search only where that finds no ray to the contact (``up < 0`` or a NaN
+    angle: the full search at once). A full search after a lost ray keeps to
+    ``branch`` when one is given.
     """
     sx, sy, sz = float(sonar[0]), float(sonar[1]), float(sonar[2])
     cx, cy, cz = float(contact[0]), float(contact[1]), float(contact[2])
@@ -377,10 +386,21 @@ def fls_single(
         # Raise exactly what the solver would (the messages name the field and value).
         bottom = _fastray._check_geometry(ssp, sz, bottom)
         _fastray._check_targets(ssp, np.array([cz]), np.array([r]), bottom)
+    sonar_xyz, contact_xyz = np.array([sx, sy, sz]), np.array([cx, cy, cz])
+    hints = (float(elevation_hint_rad), float(two_way_time_hint_s), float(hint_sigmas[0]),
+             float(hint_sigmas[1]))  # fmt: skip
+    want_up, want_n = int(branch[0]), int(branch[1])
+    if track is not None and track[0] >= 0 and math.isfinite(track[2]):
+        found = _fastray._fls_tracked(
+            z0, c0, sonar_xyz, float(heading_rad), contact_xyz, bottom, *hints, 4,
+            float(track[2]), int(track[0]), int(track[1]),
+        )  # fmt: skip
+        # Continued (count -1), or lost and searched afresh over every branch: that
+        # search stands unless a branch was asked for and it found another one.
+        if found[0] == -1 or want_up < 0 or found[1] < 0 or found[1:3] == (want_up, want_n):
+            return found
     return _fastray._fls_kernel(
-        z0, c0, np.array([sx, sy, sz]), float(heading_rad), np.array([cx, cy, cz]), bottom,
-        float(elevation_hint_rad), float(two_way_time_hint_s), float(hint_sigmas[0]),
-        float(hint_sigmas[1]), int(branch[0]), int(branch[1]), 4,
+        z0, c0, sonar_xyz, float(heading_rad), contact_xyz, bottom, *hints, want_up, want_n, 4,
     )  # fmt: skip
 
 

@@ -8,6 +8,8 @@ arrival against a vehicle and contact position with its Jacobians (the
 eigenray on the branch nearest the measured launch elevation, through
 :func:`graphslam.acoustics.measurement.fls_single`; for a sonar that moved
 during the two-way travel, the outbound and the return eigenray);
+:func:`acoustic_error_tracked` the same continuing the eigenray of an
+earlier evaluation (the factor's, between linearizations);
 :func:`predict_arrival` the same for many contacts at once (gating);
 :func:`representation_covariance` what the EOF basis' representation error
 does to (τ, θ, φ); :func:`velocimeter_error` the velocimeter's residual.
@@ -160,11 +162,12 @@ class FlsArrival:
         times are then about τ + δ (return) and τ − δ (outbound). Used only
         to choose each leg's eigenray nearest the measurement.
         """
-        d = np.subtract(self.receive_offset_m, self.transmit_offset_m)
+        rx, tx = self.receive_offset_m, self.transmit_offset_m
+        d = (rx[0] - tx[0], rx[1] - tx[1], rx[2] - tx[2])
         az = self.heading_rad + self.bearing_rad
         ce = math.cos(self.elevation_rad)
         s = (ce * math.sin(az), ce * math.cos(az), -math.sin(self.elevation_rad))
-        return -float(s[0] * d[0] + s[1] * d[1] + s[2] * d[2]) / float(sound_speed_mps)
+        return -(s[0] * d[0] + s[1] * d[1] + s[2] * d[2]) / float(sound_speed_mps)
 
     @classmethod
     def from_row(cls, detections, row: int, heading_rad: float) -> FlsArrival:
@@ -186,9 +189,14 @@ class FlsArrival:
         )
 
 
-def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None):
+#: ``track`` of an evaluation with nothing to continue yet: the full search.
+NO_TRACK = (-1, -1, math.nan)
+
+
+def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None, track=None):
     """The prediction on the hinted branch: ``(meas (3,), d_sonar, d_contact, d_speed,
-    d(node speeds)/d(coefficients))``, or None without an eigenray.
+    d(node speeds)/d(coefficients), branch)``, or None without an eigenray; ``branch``
+    is ``(up, n_turns, launch |θ|)`` of the return leg (or the only one).
 
     A moving sonar (:attr:`FlsArrival.moving`) gets two eigenrays: the
     outbound leg from the transmit position, the return leg to the receive
@@ -196,12 +204,20 @@ def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=
     return leg's at the receiver, and every Jacobian row of τ sums the two
     legs' (each sonar position is the reference point plus a known offset,
     so d/dX is d/d(sonar) of each leg).
+
+    ``track`` None: the full search of every branch for the return leg, then
+    the outbound leg's eigenrays on its branch, nearest the hints. ``track``
+    a ``branch`` of an earlier call (:data:`NO_TRACK`: none yet): the return
+    leg continues it, and the outbound leg the return leg's eigenray, by
+    Newton from its launch angle (``fls_single(track=...)``, as
+    ``AcousticBlock`` does); the full search where a ray is lost.
     """
     ssp, z0, c0, speed_jac = model.nodes(coefficients)
+    moving = arrival.moving
     tx, rx = arrival.sonar_positions(sonar)
     contact_z = float(contact[2])
     leg_z = (float(tx[2]), float(rx[2]))
-    deepest = max(max(leg_z), contact_z)
+    deepest = max(leg_z[0], leg_z[1], contact_z)
     if deepest > z0[-1]:
         # An estimate below the modelled column (the optimizer's step, not the
         # sea): continue c(z) at its last value so the factor still pulls it
@@ -210,37 +226,40 @@ def _predict(arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=
         z0 = np.append(z0, deepest + 1.0)
         c0 = np.append(c0, c0[-1])
         speed_jac = np.vstack([speed_jac, speed_jac[-1:]])
-    if not (z0[0] <= min(leg_z) and z0[0] <= contact_z):
+    if not (z0[0] <= leg_z[0] and z0[0] <= leg_z[1] and z0[0] <= contact_z):
         return None
     sigmas = (arrival.sigma_time_s, arrival.sigma_elevation_rad)
     tau, theta = arrival.two_way_time_s, arrival.elevation_rad
     shift = 0.0
-    if arrival.moving:
+    if moving:
         shift = arrival.return_time_shift_s(float(np.interp(leg_z[1], z0, c0)))
     # The compiled one-contact path of predict_fls (same search and branch choice):
     # the return leg (or the only one) nearest the measurement.
     _, up, turns, meas, d_sonar, d_contact, d_speed = fls_single(
         ssp, rx, arrival.heading_rad, contact, theta, tau + shift, sigmas,
-        max(leg_z[1], contact_z), depth_m=z0, speed_mps=c0,
+        max(leg_z[1], contact_z), depth_m=z0, speed_mps=c0, track=track,
     )  # fmt: skip
     if up < 0:
         return None
-    if not arrival.moving:
-        return meas, d_sonar, d_contact, d_speed, speed_jac
+    branch = (up, turns, abs(float(meas[1])))
+    if not moving:
+        return meas, d_sonar, d_contact, d_speed, speed_jac, branch
     # The outbound leg on the return leg's branch, nearest its launch angle.
     _, up_o, _, meas_o, d_sonar_o, d_contact_o, d_speed_o = fls_single(
         ssp, tx, arrival.heading_rad, contact, float(meas[1]), tau - shift, sigmas,
         max(leg_z[0], contact_z), depth_m=z0, speed_mps=c0, branch=(up, turns),
+        track=None if track is None else branch,
     )  # fmt: skip
     if up_o < 0:
         return None
-    meas = meas.copy()
-    meas[0] = 0.5 * (meas[0] + meas_o[0])
-    d_sonar, d_contact, d_speed = d_sonar.copy(), d_contact.copy(), d_speed.copy()
-    d_sonar[0] = 0.5 * (d_sonar[0] + d_sonar_o[0])
-    d_contact[0] = 0.5 * (d_contact[0] + d_contact_o[0])
-    d_speed[0] = 0.5 * (d_speed[0] + d_speed_o[0])
-    return meas, d_sonar, d_contact, d_speed, speed_jac
+    # The kernel's outputs are fresh arrays: the τ rows become the legs' mean in place
+    # ((a + b) * 0.5, as 0.5 * (a + b) rounds).
+    meas[0] = 0.5 * (float(meas[0]) + float(meas_o[0]))
+    for row, other in ((d_sonar[0], d_sonar_o[0]), (d_contact[0], d_contact_o[0]),
+                       (d_speed[0], d_speed_o[0])):  # fmt: skip
+        row += other
+        row *= 0.5
+    return meas, d_sonar, d_contact, d_speed, speed_jac, branch
 
 
 def predict_arrival(ssp: SoundSpeedProfile, arrival: FlsArrival, sonar_m, contacts_m):
@@ -334,12 +353,28 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
 
     Returns ``(error (3,), H_sonar (3,3), H_contact (3,3), H_coeff (3,k), ok)``; with
     ``ok`` False (no eigenray, or a point outside the profile) everything is zero.
+    The eigenray is the full search's (every branch, nearest the measurement).
+    """
+    return acoustic_error_tracked(arrival, model, sonar, contact, coefficients)[:5]
+
+
+def acoustic_error_tracked(
+    arrival: FlsArrival, model: SspModel, sonar, contact, coefficients=None, track=None
+):
+    """:func:`acoustic_error` continuing an earlier evaluation's eigenray; also returns it.
+
+    Returns ``(error, H_sonar, H_contact, H_coeff, ok, branch)``: the first
+    five those of :func:`acoustic_error`, ``branch`` ``(up, n_turns, launch
+    |θ| rad)`` of the return leg's eigenray (None where not ``ok``). Pass a
+    ``branch`` back as ``track`` to continue it at the next point (Newton from
+    its launch angle on the same branch; the full search where the ray is
+    lost); ``track`` None (or :data:`NO_TRACK`) is the full search.
     """
     k = model.n_coefficients
-    found = _predict(arrival, model, sonar, contact, coefficients)
+    found = _predict(arrival, model, sonar, contact, coefficients, track)
     if found is None:
-        return np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, k)), False
-    meas, d_sonar, d_contact, d_speed, speed_jac = found
+        return np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, k)), False, None
+    meas, d_sonar, d_contact, d_speed, speed_jac, branch = found
     err = np.array(
         [
             meas[0] - arrival.two_way_time_s,
@@ -347,7 +382,7 @@ def acoustic_error(arrival: FlsArrival, model: SspModel, sonar, contact, coeffic
             wrap_pi_float(float(meas[2]) - arrival.bearing_rad),
         ]
     )
-    return err, d_sonar, d_contact, d_speed @ speed_jac, True
+    return err, d_sonar, d_contact, d_speed @ speed_jac, True, branch
 
 
 def representation_covariance(
