@@ -37,7 +37,7 @@ import gtsam
 import numpy as np
 
 from graphslam.acoustics import _fastray
-from graphslam.acoustics.measurement import predict_fls
+from graphslam.acoustics.measurement import fls_many
 from graphslam.acoustics.model import SspModel
 from graphslam.acoustics.ssp import PROFILE_FLOOR_M
 from graphslam.factors.acoustic import FactorStats, LastPoint
@@ -120,26 +120,36 @@ def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inver
     idx = np.flatnonzero(ok)
     floor = float(max(z[idx].max(), sonar[2]))
     ext = ssp.extended_to(floor + 1.0)
-    pred = predict_fls(
-        ext,
-        sonar_east_m=0.0,
-        sonar_north_m=0.0,
-        sonar_depth_m=float(sonar[2]),
-        heading_rad=returns.heading_rad,
-        contact_east_m=r[idx] * sa[idx],
-        contact_north_m=r[idx] * ca[idx],
-        contact_depth_m=z[idx],
-        elevation_hint_rad=returns.elevation_rad[idx],
-        two_way_time_hint_s=returns.two_way_time_s[idx],
-        hint_sigmas=(returns.sigma_time_s, returns.sigma_elevation_rad),
-        bottom_depth_m=floor,
+    # The forward eigenray of each inverted point, continued from the measured launch
+    # angle on the branch a bottom return takes (down and direct; launched up, one turn):
+    # Newton starts on the root, so no eigenray search; the full search (nearest the
+    # measurement) only where that ray does not reach the point.
+    q = idx.size
+    launched_up = (returns.elevation_rad[idx] > 0.0).astype(np.int64)
+    up, _, meas, d_sonar, d_contact, d_speed = fls_many(
+        ext.depth_m[None, :],
+        ext.speed_mps[None, :],
+        np.array([ext.n_nodes]),
+        np.zeros(q, dtype=np.int64),
+        np.broadcast_to(np.array([0.0, 0.0, float(sonar[2])]), (q, 3)),
+        returns.heading_rad,
+        np.stack([r[idx] * sa[idx], r[idx] * ca[idx], z[idx]], axis=1),
+        floor,
+        returns.elevation_rad[idx],
+        returns.two_way_time_s[idx],
+        returns.sigma_time_s,
+        returns.sigma_elevation_rad,
+        track=(launched_up, launched_up, np.abs(returns.elevation_rad[idx])),
     )
     # The forward eigenray must close on the measurement (same ray as the inversion).
-    closes = (np.abs(pred.two_way_time_s - returns.two_way_time_s[idx]) < 1e-6) & (
-        np.abs(pred.elevation_rad - returns.elevation_rad[idx]) < 1e-6
-    )
+    with np.errstate(invalid="ignore"):
+        closes = (
+            (up >= 0)
+            & (np.abs(meas[:, 0] - returns.two_way_time_s[idx]) < 1e-6)
+            & (np.abs(meas[:, 1] - returns.elevation_rad[idx]) < 1e-6)
+        )
     u = np.stack([sa[idx], ca[idx], np.zeros(idx.size)], axis=1)
-    g_contact = pred.d_contact[:, :2, :]  # (q, 2, 3) rows τ, θ
+    g_contact = d_contact[:, :2, :]  # (q, 2, 3) rows τ, θ
     mat = np.stack(
         [np.einsum("qij,qj->qi", g_contact, u), g_contact[:, :, 2]], axis=2
     )  # (q, 2, 2): columns ∂/∂R, ∂/∂z
@@ -151,8 +161,8 @@ def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inver
     inv[:, 1, 1] = mat[:, 0, 0] / safe
     inv[:, 0, 1] = -mat[:, 0, 1] / safe
     inv[:, 1, 0] = -mat[:, 1, 0] / safe
-    d_zs = -np.einsum("qij,qj->qi", inv, pred.d_sonar[:, :2, 2])
-    d_speed = -np.einsum("qij,qjn->qin", inv, pred.d_speed[:, :2, :])
+    d_zs = -np.einsum("qij,qj->qi", inv, d_sonar[:, :2, 2])
+    d_speed = -np.einsum("qij,qjn->qin", inv, d_speed[:, :2, :])
     # The node added below the grid moves with the last one.
     if d_speed.shape[2] > n_nodes:
         d_speed = np.concatenate(
