@@ -87,6 +87,26 @@ def test_online_and_batch_agree(online, batch):
         assert np.all(diff <= tol * sigmas(getattr(online, cov))), field
 
 
+def test_frozen_factors_keep_online_as_close_to_batch(log, online, batch):
+    """Freezing the ray-traced factors of pings older than 3 s (their linearization as
+    iSAM2 holds it, ``isam2.freeze_after_s``; 60 s by default, longer than this log):
+    28 factors frozen, the eigenray evaluations of the run more than halved (72 against
+    163 measured), and the estimates as close to the batch smoother's as the unfrozen
+    run's (measured: contacts 0.033 σ both, positions 0.008 against 0.011 σ, bias 0.10
+    against 0.09 σ), so :func:`test_online_and_batch_agree`'s tolerances hold."""
+    frozen = smooth_online(log, CONFIG.with_options(**{"isam2.freeze_after_s": 3.0}))
+    assert online.info["frozen_factors"] == 0  # 21 s of log: nothing is 60 s old
+    assert frozen.info["frozen_factors"] >= 20, frozen.info["frozen_factors"]
+    assert frozen.info["acoustic_evaluations"] < 0.7 * online.info["acoustic_evaluations"]
+    for field, cov, tol in (
+        ("position_m", "position_cov_m2", 0.1),
+        ("contact_m", "contact_cov_m2", 0.1),
+        ("bias_mps", "bias_cov", 0.2),
+    ):
+        sig = np.sqrt(np.einsum("kii->ki", getattr(frozen, cov)))
+        assert np.all(np.abs(getattr(frozen, field) - getattr(batch, field)) <= tol * sig), field
+
+
 def test_estimates_are_consistent_with_their_covariance(log, online):
     err = online.position_m - _true_positions(log, online)
     d2 = np.einsum("ki,kij,kj->k", err, np.linalg.inv(online.position_cov_m2), err)

@@ -34,6 +34,7 @@ BAD = [
     (Isam2Config, "factorization", "bogus"),
     (Isam2Config, "optimizer", "newton"),
     (Isam2Config, "relinearize_threshold", (("x", 1.0),)),
+    (Isam2Config, "freeze_after_s", 0.0),
     (BatchConfig, "iterations", 0),
     (SeabedConfig, "roughness_m", -2.0),
     (SeabedConfig, "returns_per_ping", 2),
@@ -117,3 +118,22 @@ def test_the_filters_hold_the_same_parts():
     # A smoother-only part is not an option of a filter.
     with pytest.raises(ValueError, match="has no option 'seabed_roughness_m'"):
         with_options(EkfConfig(), seabed_roughness_m=6.0)
+
+
+def test_the_eof_threshold_is_a_sound_speed_change_per_mode():
+    """2 m/s of sound speed: coefficient k relinearizes at 2 / max|φ_k| (the largest peak
+    of mode k over the epochs); a uniform threshold and mixed epoch sizes stay floats."""
+    import numpy as np
+
+    from graphslam.backend.online import threshold_vectors
+
+    cfg = SmootherConfig()
+    peaks = [np.array([0.2, 0.25, 0.5]), np.array([0.1, 0.4, 0.5])]
+    out = threshold_vectors(cfg, [3, 3], peaks)
+    np.testing.assert_allclose(out["a"], [2.0 / 0.2, 2.0 / 0.4, 2.0 / 0.5])
+    np.testing.assert_allclose(out["x"], [1.0, 1.0, 1.0])
+    half = 0.5 * cfg.seabed.patch_m
+    np.testing.assert_allclose(out["s"], [0.2, 0.2 / half, 0.2 / half])
+    np.testing.assert_allclose(threshold_vectors(cfg, [3])["a"], [2.0, 2.0, 2.0])
+    assert threshold_vectors(cfg, [3, 4], peaks) == 0.2
+    assert threshold_vectors(cfg.with_options(**{"isam2.relinearize_threshold": 0.1})) == 0.1

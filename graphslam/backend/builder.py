@@ -115,6 +115,14 @@ class GraphBuilder:
         counts = [self.model_of(e).n_coefficients for e in range(self.n_epochs())]
         return [k for k in counts if k]
 
+    def eof_mode_peaks(self) -> list[np.ndarray]:
+        """Largest |φ_k(z)| of each EOF mode over its grid, per epoch with coefficients."""
+        return [
+            np.abs(self.model_of(e).basis.modes).max(axis=1)
+            for e in range(self.n_epochs())
+            if self.model_of(e).n_coefficients
+        ]
+
     # -- helpers -----------------------------------------------------------------
 
     def run_counts(self, result: gtsam.Values) -> RunCounts:

@@ -53,6 +53,10 @@ from graphslam.validation import check_choice, check_config, check_flags
 # its Jacobian, moves little for a 2 m/s change), so 2 m/s: on the first 120
 # pings of seed-5.2-revisit (seed 1) 133 -> 31 s, 5.4 -> 1.2x batch, with the
 # same position, contact depth and SSP errors (benchmarks/bench_online.py).
+# The EOF threshold is a sound speed: coefficient k relinearizes when its update
+# could move the profile by 2 m/s somewhere on the grid, 2 / max|phi_k(z)|
+# (online.relinearization_thresholds; unit-norm modes peak at 0.2-0.35, so 6-10
+# in the coefficients).
 RELINEARIZE_THRESHOLDS = (("x", 1.0), ("l", 0.5), ("s", 0.2), ("a", 2.0), ("b", 1.0))
 
 
@@ -175,9 +179,11 @@ class Isam2Config:
         this: one number for every component of every variable (GTSAM's own
         form), or per variable kind, ``(("x", 0.2), ...)`` by the key letters
         of :mod:`graphslam.factors.keys` in their units (seabed slopes: the
-        depth threshold over half a patch) [:data:`RELINEARIZE_THRESHOLDS`:
-        1 m for positions, 0.5 m for contacts, 0.2 m for seabed patches,
-        2 m/s for EOF coefficients]. A uniform 0.01 relinearized
+        depth threshold over half a patch; the EOF coefficients' is the
+        sound speed change, m/s, that a coefficient's update may make
+        anywhere on its grid) [:data:`RELINEARIZE_THRESHOLDS`: 1 m for
+        positions, 0.5 m for contacts, 0.2 m for seabed patches, 2 m/s of
+        sound speed for EOF coefficients]. A uniform 0.01 relinearized
         nearly every acoustic factor at every ping; 0.2 m for positions and
         contacts still let the count grow with the mission.
     factorization : str
@@ -186,13 +192,31 @@ class Isam2Config:
         "gauss-newton" or "dogleg" (iSAM2 with a trust region, which
         evaluates the error of the whole graph at every update, so its
         latency grows with the mission) ["gauss-newton"].
+    freeze_after_s : float or None
+        The ray-traced factors (acoustic, seabed, velocimeter) of a ping
+        older than this (s) are frozen: replaced by the linearization iSAM2
+        holds of them then (a LinearContainerFactor), so that relinearizing
+        a variable they touch no longer traces their rays again — without
+        it every relinearization of the EOF coefficients re-traced every
+        factor of the mission. None keeps every factor nonlinear; the
+        fixed lag marginalizes instead [60.0, the fixed lag's window].
+    refresh_per_update : int
+        A frozen factor whose EOF coefficients have moved past their
+        relinearization threshold since it was frozen is linearized again
+        at the new point, at most this many per update, the farthest
+        first: a large change of the profile is spread over the next pings
+        instead of one update re-tracing every ray of the mission (0: never)
+        [20].
     """
 
     relinearize_threshold: float | tuple[tuple[str, float], ...] = RELINEARIZE_THRESHOLDS
     factorization: str = "QR"
     optimizer: str = "gauss-newton"
+    freeze_after_s: float | None = 60.0
+    refresh_per_update: int = 20
 
     def __post_init__(self) -> None:
+        check_config(self, positive=("freeze_after_s",), integer_min={"refresh_per_update": 0})
         _check_thresholds(type(self).__name__, self.relinearize_threshold)
         check_choice(self, "factorization", ("QR", "CHOLESKY"))
         check_choice(self, "optimizer", ("gauss-newton", "dogleg"))

@@ -31,12 +31,18 @@ from graphslam.missionlog import MissionLog
 log_ = logging.getLogger(__name__)
 
 
-def relinearization_thresholds(config: SmootherConfig, eof_modes=()):
-    """``config.isam2.relinearize_threshold`` as iSAM2 takes it: a float or a ``ISAM2ThresholdMap``.
+def threshold_vectors(config: SmootherConfig, eof_modes=(), mode_peaks=None):
+    """``config.isam2.relinearize_threshold`` per key letter: a float, or {letter: vector}.
 
-    ``eof_modes`` are the coefficient counts of the graph's EOF epochs: the
+    ``eof_modes`` are the coefficient counts of the graph's EOF epochs: iSAM2's
     map holds one vector per key letter, so epochs of different sizes (an
     EOF-group crossing) fall back to the smallest threshold on everything.
+    ``mode_peaks``, the largest |φ_k(z)| of each mode over its grid (one
+    array per epoch), turn the EOF threshold, a sound speed (m/s), into one
+    per coefficient: a_k relinearizes when its update could move the
+    profile by that much somewhere, ``threshold / peak_k`` (the largest
+    peak of mode k over the epochs). Without them the threshold applies to
+    the coefficients themselves.
     """
     spec = config.isam2.relinearize_threshold
     if isinstance(spec, int | float):
@@ -46,18 +52,33 @@ def relinearization_thresholds(config: SmootherConfig, eof_modes=()):
     if len(modes) > 1:
         return float(min(by_kind.values()))
     half_patch = 0.5 * float(config.seabed.patch_m)
-    dims = {"x": 3, "l": 3, "b": 2, "a": modes.pop() if modes else 1}
-    out = gtsam.ISAM2ThresholdMap()
-    for kind, dim in dims.items():
-        out.insert((kind, np.full(dim, float(by_kind[kind]))))
+    n_a = modes.pop() if modes else 1
+    out = {kind: np.full(dim, float(by_kind[kind])) for kind, dim in (("x", 3), ("l", 3), ("b", 2))}
     d = float(by_kind["s"])
-    out.insert(("s", np.array([d, d / half_patch, d / half_patch])))
+    out["s"] = np.array([d, d / half_patch, d / half_patch])
+    a = np.full(n_a, float(by_kind["a"]))
+    if mode_peaks:
+        peaks = np.max(np.stack([np.asarray(p, dtype=float) for p in mode_peaks]), axis=0)
+        if peaks.size == n_a and np.all(np.isfinite(peaks) & (peaks > 0)):
+            a = a / peaks
+    out["a"] = a
     return out
 
 
-def isam_params(config: SmootherConfig, eof_modes=()) -> gtsam.ISAM2Params:
+def relinearization_thresholds(config: SmootherConfig, eof_modes=(), mode_peaks=None):
+    """:func:`threshold_vectors` as iSAM2 takes them: a float or a ``ISAM2ThresholdMap``."""
+    vectors = threshold_vectors(config, eof_modes, mode_peaks)
+    if isinstance(vectors, float):
+        return vectors
+    out = gtsam.ISAM2ThresholdMap()
+    for kind, vector in vectors.items():
+        out.insert((kind, vector))
+    return out
+
+
+def isam_params(config: SmootherConfig, eof_modes=(), mode_peaks=None) -> gtsam.ISAM2Params:
     params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(relinearization_thresholds(config, eof_modes))
+    params.setRelinearizeThreshold(relinearization_thresholds(config, eof_modes, mode_peaks))
     params.relinearizeSkip = 1
     params.setFactorization(config.isam2.factorization)
     if config.isam2.optimizer == "dogleg":
@@ -94,6 +115,16 @@ def _weak_priors(keys, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
     return graph
 
 
+class _Frozen:
+    """A frozen factor's origin: the nonlinear factor, and the EOF key and value it was
+    linearized at (None without coefficients)."""
+
+    __slots__ = ("factor", "coeff", "refreshes", "index")
+
+    def __init__(self, factor, coeff, refreshes: int = 0) -> None:
+        self.factor, self.coeff, self.refreshes, self.index = factor, coeff, refreshes, -1
+
+
 class _RecoveringSolver:
     """iSAM2 (or its fixed-lag form) that recovers from failed updates.
 
@@ -112,18 +143,40 @@ class _RecoveringSolver:
     recovers the same way at the same ping.
     """
 
-    def __init__(self, config: SmootherConfig, eof_modes=()) -> None:
+    def __init__(self, config: SmootherConfig, eof_modes=(), mode_peaks=None) -> None:
         self.config = config
         self.eof_modes = tuple(eof_modes)
+        self.mode_peaks = mode_peaks
         self.factorization = config.isam2.factorization
         self.accepted = gtsam.NonlinearFactorGraph()
         self.stamps: dict[int, float] = {}  # fixed-lag: last time each key was touched
         self.recoveries: list[dict] = []
+        # Plain iSAM2 with ``isam2.freeze_after_s``: the solver's indices of each
+        # recent ping's ray-traced factors, oldest first, until they are frozen.
+        self.freeze_after_s = None if config.fixed_lag_s is not None else (
+            config.isam2.freeze_after_s
+        )
+        self.live: list[tuple[float, list[int], list[int]]] = []
+        # Poses and biases of frozen pings: all their factors are linear, so iSAM2 is
+        # told not to relinearize them (noRelinKeys; the same solution, without
+        # re-eliminating their cliques and every ancestor when the track shifts).
+        self.settled = gtsam.KeyList()
+        self.pending_settled: list[int] = []
+        self.frozen: dict[int, _Frozen] = {}  # solver index -> the frozen factor's origin
+        self.a_keys: set[int] = set()  # the EOF keys of frozen factors
+        self.a_seen: dict[int, np.ndarray] = {}  # their linearization point at the last look
+        self.stale: list[int] = []  # frozen factors to linearize again, farthest first
+        self.n_frozen = 0
+        self.n_refreshed = 0
+        vectors = threshold_vectors(config, self.eof_modes, mode_peaks)
+        self.a_threshold = vectors.get("a") if isinstance(vectors, dict) else None
         self._start()
 
     def _start(self) -> None:
         params = isam_params(
-            self.config.with_options(factorization=self.factorization), self.eof_modes
+            self.config.with_options(factorization=self.factorization),
+            self.eof_modes,
+            self.mode_peaks,
         )
         lag = self.config.fixed_lag_s
         if lag is None:
@@ -136,11 +189,14 @@ class _RecoveringSolver:
         # every Python factor callback sees the internal Values instead of a copy.
         self.lin_point = isam.getLinearizationPoint()
 
-    def _apply(self, graph, values, stamps, check_keys) -> gtsam.Values:
+    def _apply(self, graph, values, stamps, check_keys, remove=()) -> gtsam.Values:
         if self.config.fixed_lag_s is None:
-            self.solver.update(graph, values)
+            settled = self.settled if self.settled.size() else None
+            result = self.solver.update(graph, values, list(remove), noRelinKeys=settled)
+            self.new_indices = list(result.getNewFactorsIndices())
         else:
             self.solver.update(graph, values, stamps)
+            self.new_indices = []
         estimate = self.solver.calculateEstimate()
         for key in check_keys:
             if estimate.exists(key) and not np.all(np.isfinite(estimate.atVector(key))):
@@ -149,22 +205,123 @@ class _RecoveringSolver:
                 )
         return estimate
 
-    def update(self, k, graph, values, stamps, known) -> gtsam.Values:
+    def update(self, k, graph, values, stamps, known, time_s=None) -> gtsam.Values:
         """Add ping ``k``'s factors and new variables; the new estimate.
 
         ``known()`` returns the current value of every variable already in
         the problem (for fixed-lag, those that left the window too): the
-        initial values of a rebuild, made only if one is needed.
+        initial values of a rebuild, made only if one is needed. ``time_s``,
+        the ping's time, ages its factors for ``isam2.freeze_after_s``.
         """
         check = list(values.keys()) + list(graph.keyVector())
+        swaps = self._freeze(time_s) + self._refresh()
+        full = graph
+        if swaps:
+            full = gtsam.NonlinearFactorGraph(graph)
+            for _, linear, _ in swaps:
+                full.add(linear)
+        remove = [old for old, _, _ in swaps]
         try:
-            estimate = self._apply(graph, values, stamps, check)
+            estimate = self._apply(full, values, stamps, check, remove)
         except (RuntimeError, ValueError) as exc:  # ValueError: a factor refused them
             estimate = self._recover(k, graph, values, stamps, known, exc)
+            # A fresh solver holds every factor as it came: nothing is frozen any more.
+            self.live.clear()
+            self.frozen.clear()
+            self.stale.clear()
+            self.settled = gtsam.KeyList()
+            self.pending_settled.clear()
         else:
             self.accepted.push_back(graph)
+            n = graph.size()
+            for (_, _, entry), idx in zip(swaps, self.new_indices[n:], strict=True):
+                entry.index = idx
+                self.frozen[idx] = entry
+                if entry.coeff is not None:
+                    self.a_keys.add(entry.coeff[0])
+            for key in self.pending_settled:
+                self.settled.push_back(key)
+            self.pending_settled.clear()
+            self.n_frozen += sum(1 for _, _, e in swaps if not e.refreshes)
+            self.n_refreshed += sum(1 for _, _, e in swaps if e.refreshes)
+            if self.freeze_after_s is not None and time_s is not None:
+                traced = [
+                    idx
+                    for i, idx in enumerate(self.new_indices[:n])
+                    if isinstance(graph.at(i), gtsam.CustomFactor)
+                ]
+                own = [key for key in values.keys() if chr(gtsam.Symbol(key).chr()) in "xb"]
+                self.live.append((float(time_s), traced, own))
         self.stamps.update(stamps)
         return estimate
+
+    def _linearized(self, factor) -> tuple[gtsam.LinearContainerFactor, np.ndarray | None]:
+        """``factor`` as iSAM2 holds it: linearized at the current linearization point."""
+        point = gtsam.Values()
+        coeff = None
+        for key in factor.keys():
+            value = self.lin_point.atVector(key)
+            point.insert(key, value)
+            if chr(gtsam.Symbol(key).chr()) == "a":
+                coeff = (key, value.copy())
+        return gtsam.LinearContainerFactor(factor.linearize(point), point), coeff
+
+    def _freeze(self, time_s) -> list:
+        """The ray-traced factors of pings older than ``freeze_after_s``, as iSAM2 holds them.
+
+        Each becomes the linear factor iSAM2 has cached for it (its Jacobians
+        at the current linearization point: a LinearContainerFactor), so a
+        later relinearization of a variable it touches (the EOF coefficients
+        above all) no longer re-traces its rays. Returns ``(solver index it
+        replaces, frozen factor, entry)`` for each.
+        """
+        swaps = []
+        if self.freeze_after_s is None or time_s is None:
+            return swaps
+        factors = self.solver.getFactorsUnsafe()
+        while self.live and self.live[0][0] < float(time_s) - self.freeze_after_s:
+            _, indices, own = self.live.pop(0)
+            # The ping's pose and bias: every factor on them is linear from now on.
+            self.pending_settled.extend(own)
+            for idx in indices:
+                factor = factors.at(idx)
+                linear, coeff = self._linearized(factor)
+                swaps.append((idx, linear, _Frozen(factor, coeff)))
+        return swaps
+
+    def _refresh(self) -> list:
+        """Frozen factors linearized where the EOF coefficients no longer are, linearized again.
+
+        A frozen factor is stale once the coefficients' linearization point
+        has moved past their relinearization threshold since it was frozen
+        (a profile that changed since: the Jacobians of its rays did too).
+        At most ``isam2.refresh_per_update`` of them per update, the
+        farthest first, so the work of a large change of the profile is
+        spread over the following pings instead of one update.
+        """
+        budget = self.config.isam2.refresh_per_update
+        if not self.frozen or not budget or self.a_threshold is None:
+            return []
+        now = {key: self.lin_point.atVector(key) for key in self.a_keys}
+        if any(not np.array_equal(v, self.a_seen.get(key)) for key, v in now.items()):
+            # The coefficients were relinearized: which frozen factors did that leave behind?
+            self.a_seen = now
+            moved = []
+            for idx, entry in self.frozen.items():
+                if entry.coeff is not None:
+                    key, at = entry.coeff
+                    d = float(np.max(np.abs(now[key] - at) / self.a_threshold))
+                    if d > 1.0:
+                        moved.append((d, idx))
+            self.stale = [idx for _, idx in sorted(moved, reverse=True)]
+        swaps = []
+        while self.stale and len(swaps) < budget:
+            entry = self.frozen.pop(self.stale.pop(0), None)
+            if entry is None:
+                continue
+            linear, coeff = self._linearized(entry.factor)
+            swaps.append((entry.index, linear, _Frozen(entry.factor, coeff, entry.refreshes + 1)))
+        return swaps
 
     def _recover(self, k, graph, values, stamps, known, first: Exception) -> gtsam.Values:
         init = gtsam.Values(known())
@@ -275,7 +432,7 @@ def smooth_online(
         writer, replay, journal_info = Journal.open(journal, header=header, resume=resume)
         if replay:
             log_.info("%s: replaying %d journaled pings", writer.path, len(replay))
-    state = _RecoveringSolver(config, builder.eof_modes())
+    state = _RecoveringSolver(config, builder.eof_modes(), builder.eof_mode_peaks())
     current = gtsam.Values()
     frozen = gtsam.Values()  # fixed-lag: estimates of keys that left the window
     frozen_cov: dict[int, np.ndarray] = {}
@@ -313,7 +470,7 @@ def smooth_online(
             def known(current=current):  # only a recovery needs it (a whole copy)
                 return current if lag is None else _merged(frozen, current)
 
-            current = state.update(k, graph, values, new_stamps, known)
+            current = state.update(k, graph, values, new_stamps, known, float(times[k]))
             builder.retire(leaving)
             latency[k] = time.perf_counter() - t0
             if progress is not None:
@@ -334,6 +491,8 @@ def smooth_online(
     est = estimate_products(builder, current, marginal, method, latency, run_time)
     est.info["recoveries"] = list(state.recoveries)
     est.info["factorization"] = state.factorization
+    est.info["frozen_factors"] = state.n_frozen
+    est.info["refreshed_factors"] = state.n_refreshed
     if writer is not None:
         est.info["journal"] = journal_info | {"appended_pings": len(log.pings) - len(replay)}
     return est
