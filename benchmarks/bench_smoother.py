@@ -37,6 +37,7 @@ from unittest import mock
 import gtsam
 import numpy as np
 
+import graphslam.acoustics.model
 import graphslam.factors.acoustic
 from graphslam.acoustics import SoundSpeedProfile
 from graphslam.acoustics._fastray import warm_up
@@ -44,9 +45,9 @@ from graphslam.acoustics.measurement import predict_fls
 from graphslam.backend.graph import (
     GraphBuilder,
     SmootherConfig,
-    _levenberg_marquardt,
     batch_ordering,
     build_batch,
+    levenberg_marquardt,
     smooth_batch,
     smooth_online,
     with_acoustic,
@@ -81,8 +82,11 @@ def mission(n_pings: int, seed: int = 0):
 
 
 def _numpy_single(ssp, sonar, heading_rad, contact, elevation_hint_rad, two_way_time_hint_s,
-                  hint_sigmas, bottom_depth_m=None, *, depth_m=None, speed_mps=None):  # fmt: skip
-    """``fls_single`` on the numpy reference solver (same return tuple)."""
+                  hint_sigmas, bottom_depth_m=None, *, depth_m=None, speed_mps=None,
+                  branch=(-1, -1), track=None):  # fmt: skip
+    """``fls_single`` on the numpy reference solver (same return tuple; ``track`` ignored:
+    the reference searches every time, on ``branch`` when one is given)."""
+    want = None if branch[0] < 0 else [f"{'up' if branch[0] else 'down'}-{branch[1]}"]
     pred = predict_fls(
         ssp,
         sonar_east_m=sonar[0],
@@ -96,6 +100,7 @@ def _numpy_single(ssp, sonar, heading_rad, contact, elevation_hint_rad, two_way_
         two_way_time_hint_s=[two_way_time_hint_s],
         hint_sigmas=hint_sigmas,
         bottom_depth_m=bottom_depth_m,
+        branch=want,
         solver="numpy",
     )
     label = str(pred.branch[0])
@@ -109,7 +114,7 @@ def _numpy_single(ssp, sonar, heading_rad, contact, elevation_hint_rad, two_way_
 @contextmanager
 def numpy_eigenrays():
     """The acoustic factor on the numpy reference solver (the pre-compiled baseline)."""
-    with mock.patch.object(graphslam.factors.acoustic, "fls_single", _numpy_single):
+    with mock.patch.object(graphslam.acoustics.model, "fls_single", _numpy_single):
         yield
 
 
@@ -139,13 +144,14 @@ def bench_factor(log, config, repeat=5):
         graph.push_back(g)
         values.insert(v)
     calls = []
-    orig = graphslam.factors.acoustic.acoustic_error
+    tracked = graphslam.factors.acoustic.acoustic_error_tracked
+    orig = graphslam.acoustics.model.acoustic_error  # the full search, every call
 
     def record(*args):
-        calls.append(args)
-        return orig(*args)
+        calls.append(args[:5])
+        return tracked(*args)
 
-    with mock.patch.object(graphslam.factors.acoustic, "acoustic_error", record):
+    with mock.patch.object(graphslam.factors.acoustic, "acoustic_error_tracked", record):
         graph.error(values)
     calls = calls[:40]
 
@@ -215,7 +221,7 @@ def bench_batch(config, sizes, lm_max):
         t_build = time.perf_counter() - t0
         graph = with_acoustic(rest, terms)
         t0 = time.perf_counter()
-        ours, summary = _levenberg_marquardt(
+        ours, summary = levenberg_marquardt(
             rest,
             values,
             block=AcousticBlock(terms),
