@@ -803,8 +803,14 @@ class FlsModel:
             in_fan = t_idx >= 0
             first = np.flatnonzero(in_fan)
             first = first[np.unique(t_idx[first], return_index=True)[1]]
-            cells = wet[t_idx[first]]
             noise = fan_rng.standard_normal((first.size, 3))
+            # Not reported: a cell whose measured elevation is past the vertical.
+            up_to_vertical = (
+                np.abs(rays["elevation_rad"][first] + self.sigma_elevation_rad * noise[:, 1])
+                <= 0.5 * np.pi
+            )
+            first, noise = first[up_to_vertical], noise[up_to_vertical]
+            cells = wet[t_idx[first]]
             fan_cols["ping_index"].append(np.full(first.size, k))
             fan_cols["two_way_time_s"].append(
                 rays["two_way_time_s"][first] + self.sigma_time_s * noise[:, 0]
@@ -1043,7 +1049,10 @@ class FlsModel:
             # noise does not depend on the detection probability.
             u = rng.random(int(keep.sum()))
             noise = rng.standard_normal((int(keep.sum()), 3))
-            detected = u < self.detection_probability
+            # A return measured past the vertical (noise on a ray near nadir) is not one a
+            # sonar reports: elevations are in [-pi/2, pi/2] (docs/mission_log.md).
+            measured = theta[keep] + self.sigma_elevation_rad * noise[:, 1]
+            detected = (u < self.detection_probability) & (np.abs(measured) <= 0.5 * np.pi)
             rows, tau, theta = rows[keep][detected], tau[keep][detected], theta[keep][detected]
             phi = phi[keep][detected]
             noise = noise[detected]

@@ -436,3 +436,23 @@ def test_dead_reckoning_drifts_about_one_nautical_mile_per_hour():
     t = exact.simulate(tr, np.random.default_rng(0)).table
     dr = np.sum(0.5 * (t.velocity_east_mps[1:] + t.velocity_east_mps[:-1]))
     assert dr == pytest.approx(tr.east_m[-1] - tr.east_m[0], abs=1e-6)
+
+
+def test_no_return_is_reported_past_the_vertical():
+    """Cells and contacts almost under the sonar (a few metres of range, 150 m below) with
+    20° of elevation noise: a measured elevation past -90° is not reported (the log format
+    keeps elevations in [-pi/2, pi/2]; a 2-hour transit once wrote -1.5724 rad and its
+    log could not be saved); the others are, with the noise they were drawn with."""
+    contacts = np.array([[1.0, 2.0], [-2.0, 3.0], [0.0, 400.0]])
+    world = _world(contact_positions=contacts)
+    fls = FlsModel(
+        max_range_m=40.0, min_range_m=1.0, sector_rad=np.radians(120.0), detection_probability=1.0,
+        false_alarm_rate_per_ping=0.0, sigma_elevation_rad=np.radians(20.0),
+    )  # fmt: skip
+    out = fls.simulate(world, _track(duration_s=30.0, speed_mps=0.1), np.random.default_rng(3))
+    quiet = _quiet(max_range_m=40.0, min_range_m=1.0, sector_rad=np.radians(120.0))
+    ref = quiet.simulate(world, _track(duration_s=30.0, speed_mps=0.1), np.random.default_rng(3))
+    for got, full in ((out.fan, ref.fan), (out.detections, ref.detections)):
+        assert len(got) > 0
+        assert np.all(np.abs(got.elevation_rad) <= 0.5 * np.pi)
+        assert len(got) < len(full)  # some were past the vertical and dropped
