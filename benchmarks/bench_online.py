@@ -12,8 +12,9 @@ ping, the medians per tenth of the mission (growth), and the accuracy
 Examples::
 
     .venv/bin/python benchmarks/bench_online.py --scenario seed-5.2-revisit --seed 1
-    .venv/bin/python benchmarks/bench_online.py --scenario sab-transit --pings 4800 \\
-        --methods fixed-lag --json out/bench_online.json
+    .venv/bin/python benchmarks/bench_online.py --scenario sab-transit \\
+        --override '{"trajectory": {"duration_s": 7200}, "world": {"n_contacts": 60,
+        "contact_span_nmi": [115.2, 124.5]}}' --json out/bench_online.json
 
 The preset's mission is cut to its first ``--pings`` pings when given
 (:func:`graphslam.plots.notebook.log_until`: the log as it stood then).
@@ -35,7 +36,7 @@ from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
 from graphslam.backend.metrics import metrics
 from graphslam.baselines.contract import FIXED_LAG_S
 from graphslam.plots.notebook import log_until
-from graphslam.scenarios.config import load_scenario
+from graphslam.scenarios.config import load_scenario, scenario_with_overrides
 
 
 def _accuracy(log, est) -> dict:
@@ -53,12 +54,18 @@ def _accuracy(log, est) -> dict:
 def run(args) -> dict:
     t0 = time.perf_counter()
     compile_s = warm_up()
-    log = load_scenario(args.scenario).simulate(seed=args.seed)
+    scenario = (
+        scenario_with_overrides(args.scenario, args.override)
+        if args.override
+        else load_scenario(args.scenario)
+    )
+    log = scenario.simulate(seed=args.seed)
     if args.pings and args.pings < len(log.pings):
         log = log_until(log, args.pings)
     out = {
         "scenario": args.scenario,
         "seed": args.seed,
+        "override": args.override,
         "pings": len(log.pings),
         "detections": len(log.detections),
         "fan_cells": len(log.fan),
@@ -130,6 +137,14 @@ def main(argv=None) -> int:
         default=["isam2", "fixed-lag"],
     )
     parser.add_argument("--lag", type=float, default=FIXED_LAG_S, help="fixed-lag window (s)")
+    parser.add_argument(
+        "--override",
+        type=json.loads,
+        default=None,
+        metavar="JSON",
+        help="scenario overrides as the studies take them, e.g. a 2-hour transit: "
+        '\'{"trajectory": {"duration_s": 7200}}\'',
+    )
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args(argv)
