@@ -100,6 +100,22 @@ def contact_prior(j: int, position_m, sigmas_m) -> gtsam.NonlinearFactor:
     )
 
 
+def contact_offset_prior(k: int, j: int, offset_m, sigmas_m) -> gtsam.NonlinearFactor:
+    """A weak prior on a contact relative to a sonar position: L(j) - X(k) ~ N(offset, diag σ²).
+
+    It keeps a once-seen contact's system determinate as :func:`contact_prior`
+    does, without its absolute information: a contact's first inversion is
+    placed from the pose estimate of then (dead reckoning in the batch, 1 km
+    off after an hour), so a prior at that point pulls the track to it.
+    """
+    return gtsam.BetweenFactorVector(
+        X(k),
+        L(j),
+        np.asarray(offset_m, dtype=float),
+        gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas_m, dtype=float)),
+    )
+
+
 def seabed_prior(
     p: int, plane, depth_sigma_m: float = 100.0, slope_sigma: float = 0.2
 ) -> gtsam.NonlinearFactor:

@@ -6,7 +6,7 @@ from numpy.testing import assert_allclose
 
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
-from graphslam.factors.keys import X
+from graphslam.factors.keys import L, X
 from graphslam.scenarios.config import parse_scenario
 
 TOML = """
@@ -296,3 +296,33 @@ def test_batch_with_the_acoustic_block_is_lm_on_the_whole_graph(log):
     assert_allclose(got["batch_errors"], ref["batch_errors"], rtol=1e-9)
     for key in values.keys():
         assert_allclose(split.atVector(key), whole.atVector(key), rtol=0, atol=1e-7)
+
+
+def test_contact_prior_is_relative_to_the_sonar(log):
+    """A new contact's weak prior ties it to the sonar pose it was inverted from,
+    not to an absolute point: that point comes from the pose estimate of then
+    (dead reckoning in the batch, ~1 km off after an hour of sab-transit), and
+    an absolute prior there pulled the whole track towards dead reckoning."""
+    import gtsam
+
+    from graphslam.backend.graph import GraphBuilder, build_batch
+
+    graph, values, _ = build_batch(
+        GraphBuilder(log.without_truth(), CONFIG, acoustic_factors=False)
+    )
+    chr_l, chr_x = gtsam.Symbol(L(0)).chr(), gtsam.Symbol(X(0)).chr()
+    priors = []
+    for i in range(graph.size()):
+        chars = {gtsam.Symbol(key).chr() for key in graph.at(i).keys()}
+        assert chars != {chr_l}, "an absolute prior on a contact"
+        if chars == {chr_l, chr_x}:
+            priors.append(graph.at(i))
+    assert priors
+    shifted = gtsam.Values()
+    for key in values.keys():
+        v = values.atVector(key)
+        if gtsam.Symbol(key).chr() in (chr_l, chr_x):
+            v = v + np.array([700.0, -300.0, 0.0])
+        shifted.insert(key, v)
+    for factor in priors:  # a common translation of sonar and contact costs nothing
+        assert factor.error(shifted) == pytest.approx(factor.error(values), abs=1e-9)

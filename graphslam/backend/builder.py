@@ -397,7 +397,14 @@ class GraphBuilder:
                 self.retired_contacts.discard(cid)
             self.contact_vars.setdefault(cid, []).append((k, j))
             values.insert(L(j), guess)
-            graph.add(linear.contact_prior(j, guess, np.full(3, cfg.contact_prior_sigma_m)))
+            # Relative to the sonar of the detection: the guess came from its pose estimate,
+            # so an absolute prior there would pull the track to dead reckoning.
+            sonar_k = self._estimate(X(k), values, estimate_of)
+            graph.add(
+                linear.contact_offset_prior(
+                    k, j, guess - sonar_k, np.full(3, cfg.contact_prior_sigma_m)
+                )
+            )
             found = self._seabed_patch(guess)
             if cfg.seabed.contact_sigma_m is not None and found is not None:
                 graph.add(on_seabed_factor(j, *found, cfg.seabed.contact_sigma_m))
