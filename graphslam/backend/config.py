@@ -330,7 +330,9 @@ class SmootherConfig:
         Gate spread of a contact's position (m) [15]: the smoother's S of the
         innovation gate (a filter uses its own state covariance).
     contact_prior_sigma_m : float
-        A weak prior (1σ, m) on each new contact around its first inversion
+        A weak prior (1σ, m) on each new contact around its first inversion,
+        relative to the sonar pose of that detection (L - X, not an absolute
+        position: the inversion was placed from the pose estimate of then)
         [300]: it keeps the system determinate while a contact's factors are
         inactive (no eigenray at the current estimate).
     contact_init_delay_pings : int
