@@ -45,30 +45,15 @@ import numpy as np
 
 from graphslam.backend.graph import SmootherConfig, smooth_batch
 from graphslam.backend.metrics import metrics, nees
-from graphslam.scenarios.config import load_scenario
+from graphslam.scenarios.config import load_scenario, scenario_with_overrides
 from graphslam.scenarios.simulate import simulate_mission
 
 CASES = ("static", "modelled", "ignored")
 
 
-def simulate(scenario, seed: int, fls_changes: dict):
+def simulate(name: str, seed: int, fls_changes: dict):
     """The scenario's log for ``seed`` with the FLS model changed (same world and noise)."""
-    world_ss, sensor_ss = np.random.SeedSequence(seed).spawn(2)
-    world = scenario.build_world(np.random.default_rng(world_ss))
-    track = scenario.build_trajectory(world)
-    models = scenario.build_sensors()
-    return simulate_mission(
-        world,
-        track,
-        ins=models["ins"],
-        depth_sensor=models["depth"],
-        velocimeter=models["velocimeter"],
-        navfix=models["navfix"],
-        fls=dataclasses.replace(models["fls"], **fls_changes),
-        rng=np.random.default_rng(sensor_ss),
-        scenario_name=scenario.name,
-        meta={"seed": seed},
-    )
+    return scenario_with_overrides(name, {"sensors": {"fls": fls_changes}}).simulate(seed)
 
 
 def ignoring_motion(log):
@@ -113,9 +98,8 @@ def summarize(log, est) -> dict:
 
 
 def one_seed(name: str, seed: int, fls_moving: dict) -> dict:
-    scenario = load_scenario(name)
-    static = simulate(scenario, seed, {"motion_compensated": True, "attitude_stabilized": True})
-    moving = simulate(scenario, seed, fls_moving)
+    static = simulate(name, seed, {"motion_compensated": True, "attitude_stabilized": True})
+    moving = simulate(name, seed, fls_moving)
     logs = {"static": static, "modelled": moving, "ignored": ignoring_motion(moving)}
     out = {"scenario": name, "seed": seed}
     for case, log in logs.items():
