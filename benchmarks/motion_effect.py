@@ -25,7 +25,7 @@ straight 2.5 m/s run over a flat seabed (the summer profile, sonar at 60 m,
 seabed 210 m, fan to ``--fan-range`` m); the chart's soundings
 (``chart.soundings`` at the true track) against the true seabed points, for
 the static sonar, for the moving one read with its motion ignored, and for
-the moving one with the first-order correction of ``pings.level_fan``.
+the moving one with each return launched from its receive position (``pings.level_fan``).
 
 Usage:  python benchmarks/motion_effect.py [--scenarios seed-4.1-nav-correction
         sab-transit-segment] [--seeds 5] [--tilt-deg -8] [--lever-arm 1.5 0 0.3]
@@ -161,7 +161,7 @@ def table(runs: list[dict]) -> str:
 
 
 def fan_effect(max_range_m: float, tilt_deg: float, lever_arm) -> str:
-    """Soundings' errors of a noise-free run: static / motion ignored / first-order correction."""
+    """Soundings' errors of a noise-free run: static / motion ignored / modelled."""
     from graphslam.acoustics import SoundSpeedProfile
     from graphslam.backend import chart
     from graphslam.backend.metrics import truth_estimate

@@ -31,6 +31,7 @@ is down-weighted alone.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import gtsam
@@ -46,7 +47,14 @@ from graphslam.factors.keys import A, L, S, X
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class FanReturns:
-    """The bottom returns of one ping on one seabed patch (plain arrays, picklable)."""
+    """The bottom returns of one ping on one seabed patch (plain arrays, picklable).
+
+    Each return's ray is launched from the sonar position X(k) plus its
+    ``sonar_offset_m`` (east, north, down; the receive position of
+    :func:`graphslam.missionlog.pings.level_fan`, default zero) at its
+    level-frame elevation and bearing (from ``heading_rad``), for half its
+    two-way time.
+    """
 
     two_way_time_s: np.ndarray
     elevation_rad: np.ndarray
@@ -56,6 +64,7 @@ class FanReturns:
     sigma_elevation_rad: float
     sigma_bearing_rad: float
     origin_m: tuple[float, float]
+    sonar_offset_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m = np.asarray(self.two_way_time_s).size
@@ -65,6 +74,24 @@ class FanReturns:
                 raise ValueError(f"FanReturns.{name} has {arr.size} values, expected {m}")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        off = np.zeros((m, 3)) if self.sonar_offset_m is None else self.sonar_offset_m
+        off = np.array(off, dtype=float)
+        if off.shape != (m, 3) or not np.all(np.isfinite(off)):
+            raise ValueError(
+                f"FanReturns.sonar_offset_m has shape {off.shape}, expected finite ({m}, 3)"
+            )
+        off.setflags(write=False)
+        object.__setattr__(self, "sonar_offset_m", off)
+
+    def subset(self, keep) -> FanReturns:
+        """The returns selected by ``keep`` (a mask or indices), the rest unchanged."""
+        return dataclasses.replace(
+            self,
+            two_way_time_s=self.two_way_time_s[keep],
+            elevation_rad=self.elevation_rad[keep],
+            bearing_rad=self.bearing_rad[keep],
+            sonar_offset_m=self.sonar_offset_m[keep],
+        )
 
     def __len__(self) -> int:
         return self.two_way_time_s.size
@@ -87,8 +114,12 @@ class _Inversion:
 def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inversion:
     ssp = model.nodes(coefficients)[0]
     n_nodes = ssp.n_nodes
-    sonar = np.asarray(sonar, dtype=float)
     m = len(returns)
+    # Every ray starts from the ping's mean source depth; a return's own vertical
+    # offset from it (centimetres: a lever arm under pitch) moves its point with it.
+    offset = returns.sonar_offset_m
+    dz_source = float(offset[:, 2].mean()) if m else 0.0
+    sonar = np.asarray(sonar, dtype=float) + np.array([0.0, 0.0, dz_source])
     az = returns.heading_rad + returns.bearing_rad
     sa, ca = np.sin(az), np.cos(az)
     nan = np.full(m, np.nan)
@@ -174,9 +205,9 @@ def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inver
     out_ok[good] = True
     east, north, depth, rng = nan.copy(), nan.copy(), nan.copy(), nan.copy()
     rng[good] = r[good]
-    depth[good] = z[good]
-    east[good] = sonar[0] + r[good] * sa[good]
-    north[good] = sonar[1] + r[good] * ca[good]
+    depth[good] = z[good] + offset[good, 2] - dz_source
+    east[good] = sonar[0] + offset[good, 0] + r[good] * sa[good]
+    north[good] = sonar[1] + offset[good, 1] + r[good] * ca[good]
     d_rz_zs = np.zeros((m, 2))
     d_rz_c = np.zeros((m, 2, n_nodes))
     d_rz_meas = np.zeros((m, 2, 2))
@@ -291,16 +322,7 @@ def seabed_factor(
     keep = np.isfinite(sig) & (sig > 0)
     if not keep.any():
         raise ValueError("seabed_factor: no return with a finite sigma")
-    sub = FanReturns(
-        two_way_time_s=returns.two_way_time_s[keep],
-        elevation_rad=returns.elevation_rad[keep],
-        bearing_rad=returns.bearing_rad[keep],
-        heading_rad=returns.heading_rad,
-        sigma_time_s=returns.sigma_time_s,
-        sigma_elevation_rad=returns.sigma_elevation_rad,
-        sigma_bearing_rad=returns.sigma_bearing_rad,
-        origin_m=returns.origin_m,
-    )
+    sub = returns.subset(keep)
     w = 1.0 / sig[keep]
     m = int(keep.sum())
     with_eof = model.n_coefficients > 0

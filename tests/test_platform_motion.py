@@ -410,7 +410,11 @@ def test_stream_level_frame_and_offsets(turning_dive):
     for r in range(len(det)):
         heading_k = stream_old.heading_at(float(log.pings.time_s[det.ping_index[r]]))
         assert stream_old.arrival(r) == FlsArrival.from_row(det, r, heading_k)
-    assert stream_old.fan is old.fan
+    # Its fan as logged, every return from the reference point.
+    for name in ("ping_index", "two_way_time_s", "elevation_rad", "bearing_rad"):
+        assert getattr(stream_old.fan, name) is getattr(old.fan, name)
+    assert stream_old.fan.origin_offset_m.shape == (len(old.fan), 3)
+    assert not stream_old.fan.origin_offset_m.any()
 
 
 def test_motion_compensated_and_stabilized_logs_are_read_that_way():
@@ -493,11 +497,12 @@ def test_documentation_lists_every_sensor_key_with_its_rule():
         assert cells[4] == expected, (fig.key, cells[4])
 
 
-def test_fan_referred_to_the_reference_point_to_first_order():
-    """The bottom fan of a moving, tilted sonar, as the chart inverts it from X(k): the
-    first-order correction of pings.level_fan puts the soundings within centimetres
-    horizontally (metres without it) and halves the vertical error (what is left is the
-    straight-ray elevation change: docs/mission_log.md, Frames)."""
+def test_fan_launched_from_the_receive_position():
+    """The bottom fan of a moving, tilted sonar, as the chart inverts it: each return
+    launched back from its receive position (pings.level_fan) puts the soundings on the
+    true seabed to a millimetre, horizontally and vertically (what is left is second
+    order in the displacement over the travel time); with the motion ignored they are
+    metres off horizontally and decimetres vertically (docs/mission_log.md, Frames)."""
     from graphslam.backend import chart
     from graphslam.backend.metrics import truth_estimate
     from graphslam.scenarios.sensors import FlsModel, InsModel
@@ -529,5 +534,5 @@ def test_fan_referred_to_the_reference_point_to_first_order():
     h, v = errors(log)
     sensors["fls"]["motion_compensated"] = 1
     h_ignored, v_ignored = errors(dataclasses.replace(log, sensors=sensors))
-    assert h < 0.1 < 1.0 < h_ignored
-    assert v < 0.7 * v_ignored
+    assert h < 1e-3 < 1.0 < h_ignored
+    assert v < 1e-3 < 0.1 < v_ignored

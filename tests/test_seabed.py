@@ -1,5 +1,7 @@
 """The seabed factor: inverted bottom returns on a plane, its Jacobians and its noise."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -243,3 +245,55 @@ def test_prior_and_bad_inputs():
             sigma_bearing_rad=1e-3,
             origin_m=(0.0, 0.0),
         )
+
+
+def test_a_return_launched_from_its_offset_is_the_return_of_a_sonar_there():
+    """A return with ``sonar_offset_m`` o (the receive position of pings.level_fan) inverts
+    as the same return of a sonar at X(k) + o; each return's own offset moves only its
+    point, so a ping whose returns share the offset equals the moved sonar exactly."""
+    truth = MODEL.profile(COEFF)
+    ret = _fan(truth)
+    m = len(ret)
+    offset = np.array([-3.4, 1.2, 0.25])
+    moved = dataclasses.replace(ret, sonar_offset_m=np.tile(offset, (m, 1)))
+    east, north, depth, ok = seabed_points(moved, MODEL, SONAR, COEFF)
+    e0, n0, z0, ok0 = seabed_points(ret, MODEL, SONAR + offset, COEFF)
+    assert ok.all()
+    assert ok0.all()
+    assert_allclose(np.c_[east, north, depth], np.c_[e0, n0, z0], atol=1e-9)
+    # The same residuals and Jacobians as the moved sonar's.
+    got = seabed_error(moved, MODEL, SONAR, PLANE, COEFF)
+    want = seabed_error(ret, MODEL, SONAR + offset, PLANE, COEFF)
+    for g, w in zip(got, want, strict=True):
+        assert_allclose(g, w, atol=1e-9)
+    # Offsets differing by centimetres between returns: each point moves with its own.
+    rng = np.random.default_rng(5)
+    jitter = np.tile(offset, (m, 1)) + rng.normal(0.0, 0.02, (m, 3))
+    east, north, depth, ok = seabed_points(
+        dataclasses.replace(ret, sonar_offset_m=jitter), MODEL, SONAR, COEFF
+    )
+    # Every ray starts from the ping's mean source depth; a return's own horizontal and
+    # vertical offsets from it move its point (first order: what millimetres of source
+    # depth do to a ray itself stays under 1 cm to 1.1 km).
+    source = SONAR + np.r_[offset[:2], jitter[:, 2].mean()]
+    e_m, n_m, z_m, _ = seabed_points(ret, MODEL, source, COEFF)
+    assert_allclose(east, e_m + jitter[:, 0] - offset[0], atol=1e-9)
+    assert_allclose(north, n_m + jitter[:, 1] - offset[1], atol=1e-9)
+    assert_allclose(depth, z_m + jitter[:, 2] - jitter[:, 2].mean(), atol=1e-9)
+    assert_allclose(np.c_[e_m, n_m, z_m - (source[2] - SONAR[2] - offset[2])], np.c_[e0, n0, z0],
+                    atol=1e-2)  # fmt: skip
+    with pytest.raises(ValueError, match="sonar_offset_m"):
+        dataclasses.replace(ret, sonar_offset_m=np.zeros((m, 2)))
+
+
+def test_seabed_factor_jacobians_with_sonar_offsets():
+    truth = MODEL.profile(COEFF)
+    ret = _fan(truth)
+    rng = np.random.default_rng(2)
+    ret = dataclasses.replace(ret, sonar_offset_m=rng.normal(0.0, [3.0, 3.0, 0.05], (len(ret), 3)))
+    sig = seabed_sigmas(ret, MODEL, SONAR, PLANE, COEFF, roughness_m=2.0)
+    factor = seabed_factor(1, 0, ret, MODEL, sig, epoch=0, huber_k=None)
+    values = _values(
+        **{str(X(1)): SONAR + [1.0, 2.0, -0.3], str(S(0)): PLANE, str(A(0)): COEFF - 0.2}
+    )
+    _check_jacobians(factor, values, [X(1), S(0), A(0)], delta=1e-4, rtol=1e-4, atol=1e-6)

@@ -324,6 +324,7 @@ class GraphBuilder:
                 sigma_elevation_rad=sig_e,
                 sigma_bearing_rad=sig_b,
                 origin_m=origin,
+                sonar_offset_m=fan.origin_offset_m[sel],
             )
 
         everything = returns_of(rows, (0.0, 0.0))

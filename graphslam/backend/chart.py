@@ -303,7 +303,7 @@ def soundings(
     ):
         if not (np.isfinite(value) and value > 0.0):
             raise ValueError(f"chart: {name} = {value} must be finite and positive")
-    fan = level_fan(log)  # level frame, from X(k): a format 1.1 fan converted
+    fan = level_fan(log)  # level frame, each return from its receive position
     n = len(fan)
     if n and (fan.ping_index.min() < 0 or fan.ping_index.max() >= n_ping):
         bad = int(np.flatnonzero((fan.ping_index < 0) | (fan.ping_index >= n_ping))[0])
@@ -350,7 +350,12 @@ def soundings(
         if epoch not in profiles:
             profiles[epoch] = _epoch_profiles(estimate, epoch, profile_floor_m)
         ssp, ssp_plus = profiles[epoch]
+        # Each return's ray starts from its receive position (level_fan); the
+        # ping's mean vertical offset is the source depth, a return's own moves its point.
+        offset = fan.origin_offset_m[rows]
+        dz_source = float(offset[:, 2].mean())
         e_s, n_s, z_s = (float(v) for v in estimate.position_m[k])
+        z_s += dz_source
         tau = fan.two_way_time_s[rows]
         theta = fan.elevation_rad[rows]
         m = rows.size
@@ -384,9 +389,9 @@ def soundings(
 
         alpha = heading[k] + fan.bearing_rad[rows]
         sa, ca = np.sin(alpha), np.cos(alpha)
-        east[rows] = e_s + r * sa
-        north[rows] = n_s + r * ca
-        depth[rows] = z
+        east[rows] = e_s + offset[:, 0] + r * sa
+        north[rows] = n_s + offset[:, 1] + r * ca
+        depth[rows] = z + offset[:, 2] - dz_source
         rng_m[rows] = r
 
         j_pos = np.zeros((m, 3, 3))

@@ -37,8 +37,8 @@ comparison runs on the same measurements taken by the same rules:
   each instant, plus, at receive, the logged velocity integrated from t to
   t + τ (unless ``fls.motion_compensated``). Format 1.0: the angles as
   logged, a static sonar at the reference point, as before. The bottom fan
-  is turned into the level frame the same way and referred to X(k) to first
-  order in the sonar's offsets (:func:`level_fan`, :attr:`PingStream.fan`:
+  is turned into the level frame the same way, each return launched back
+  from its receive position (:func:`level_fan`, :attr:`PingStream.fan`:
   what the seabed factors and the chart invert).
 
 The sensor figures (noise σ, the sonar's mounting and processing) come
@@ -59,8 +59,7 @@ import numpy as np
 
 from graphslam.acoustics.frames import SonarMounting, lever_arm_offset, sonar_to_level
 from graphslam.acoustics.model import FlsArrival
-from graphslam.missionlog.records import FanTable, MissionLog, version_tuple
-from graphslam.units import wrap_pi
+from graphslam.missionlog.records import MissionLog, version_tuple
 
 
 @dataclass(frozen=True)
@@ -576,7 +575,7 @@ class PingStream:
         self._level = self._level_detections() if self.figures.sonar_frame else None
         #: The bottom fan in the level frame, bearings from the ping's heading (format
         #: 1.1: converted as the detections are; 1.0: the log's own table).
-        self.fan: FanTable = level_fan(log, self) if self.figures.sonar_frame else log.fan
+        self.fan: LevelFan = level_fan(log, self)
         owner = fix_assignment(log.navfix.time_s, log.pings.time_s, self.fix_window_s)
         self._fixes_of: dict[int, list[int]] = {}
         for i, k in enumerate(owner.tolist()):
@@ -772,37 +771,64 @@ class PingStream:
         )
 
 
-def level_fan(log: MissionLog, stream: PingStream | None = None) -> FanTable:
-    """The log's bottom fan as a static, level sonar at the reference point would log it.
+@dataclass(frozen=True, eq=False)
+class LevelFan:
+    """The bottom fan as the level-frame model inverts it: each return from where its ray starts.
+
+    ``two_way_time_s``, ``elevation_rad`` and ``bearing_rad`` (bearings from
+    the ping's heading) are those of a level sonar at ``origin_offset_m``
+    (n, 3; east, north, down from the reference point X(k) at the ping
+    time): the return's ray is launched from X(k) + ``origin_offset_m`` at
+    the elevation and bearing, for half the two-way time. Zero offsets: a
+    static sonar at X(k) (format 1.0, or no lever arm and motion
+    compensated).
+    """
+
+    ping_index: np.ndarray
+    two_way_time_s: np.ndarray
+    elevation_rad: np.ndarray
+    bearing_rad: np.ndarray
+    origin_offset_m: np.ndarray
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.ping_index).size)
+
+
+def level_fan(log: MissionLog, stream: PingStream | None = None) -> LevelFan:
+    """The log's bottom fan in the level frame, each return from its receive position.
 
     Format 1.1: each return's sonar-frame angles turned into the level frame
     with the mounting and the INS attitude at its receive time
-    (:meth:`PingStream.sonar_geometry`), bearings from the ping's heading,
-    then moved to the reference point X(k) at the ping time, to first order
-    in the sonar's offsets o_t (transmit) and o_r (receive) from it: with
-    û the measured direction and c the sound speed at the sonar (the
-    velocimeter at the ping, 1500 m/s without one),
+    (:meth:`PingStream.sonar_geometry`), bearings from the ping's heading.
+    The echo is received at the sonar's receive position, o_r from X(k) at
+    the ping time, along the measured direction û; the outbound leg left
+    from the transmit position o_t. The return is the ray launched back from
+    o_r along û for its one-way time
 
-    - τ' = τ + û·(o_t + o_r) / c (each leg's time changes by −û·o / c),
-    - the direction from X(k) to the straight-ray point X(k) + o_r + D û,
-      D = c (τ − û·(o_r − o_t) / c) / 2 the return leg's length.
+        t_back = (τ − û·(o_r − o_t) / c) / 2,
 
-    What is left is second order in the offsets (o² / D) and the rays'
-    curvature over the correction (docs/mission_log.md, Frames). The seabed
-    factors and the chart invert these from X(k), as for a format 1.0 log.
-    Format 1.0: the fan as logged. ``stream``: a stream of ``log`` to use
-    (default: one made here).
+    with c the sound speed at the sonar (the velocimeter at the ping,
+    1500 m/s without one): the outbound leg from o_t takes t_back +
+    û·(o_r − o_t) / c to first order in o_r − o_t (the displacement over the
+    travel time, metres against a range of hundreds). So the fan is
+    ``two_way_time_s`` = 2 t_back, the measured angles, and
+    ``origin_offset_m`` = o_r, which the seabed factors and the chart invert
+    through the profile from X(k) + o_r; what is left is second order,
+    |o_r − o_t|² / range. Format 1.0: the fan as logged, zero offsets.
+    ``stream``: a stream of ``log`` to use (default: one made here).
     """
+    fan = log.fan
+    zeros = np.zeros((len(fan), 3))
     if stream is None:
         stream = PingStream(log, fix_window_s=0.0)
-    if not stream.figures.sonar_frame or len(log.fan) == 0:
-        return log.fan
-    fan = log.fan
+    if not stream.figures.sonar_frame or len(fan) == 0:
+        return LevelFan(fan.ping_index, fan.two_way_time_s, fan.elevation_rad, fan.bearing_rad,
+                        zeros)  # fmt: skip
     t = log.pings.time_s[fan.ping_index]
     g = stream.sonar_geometry(t, fan.two_way_time_s, fan.elevation_rad, fan.bearing_rad)
     theta, bearing, tau = g["elevation_rad"], g["bearing_rad"], fan.two_way_time_s
     o_t, o_r = g["transmit_offset_m"], g["receive_offset_m"]
-    if np.any(o_t) or np.any(o_r):
+    if np.any(o_r - o_t):
         vel = log.velocimeter
         c = np.full(t.size, 1500.0)
         if len(vel):
@@ -811,14 +837,8 @@ def level_fan(log: MissionLog, stream: PingStream | None = None) -> FanTable:
         az = heading + bearing
         u = np.column_stack([np.cos(theta) * np.sin(az), np.cos(theta) * np.cos(az),
                              -np.sin(theta)])  # fmt: skip
-        back = 0.5 * (c * tau - np.einsum("ni,ni->n", u, o_r - o_t))
-        v = back[:, None] * u + o_r
-        theta = np.arcsin(np.clip(-v[:, 2] / np.linalg.norm(v, axis=1), -1.0, 1.0))
-        bearing = wrap_pi(np.arctan2(v[:, 0], v[:, 1]) - heading)
-        tau = tau + np.einsum("ni,ni->n", u, o_t + o_r) / c
-    return FanTable(
-        ping_index=fan.ping_index, two_way_time_s=tau, elevation_rad=theta, bearing_rad=bearing
-    )
+        tau = tau - np.einsum("ni,ni->n", u, o_r - o_t) / c
+    return LevelFan(fan.ping_index, tau, theta, bearing, np.array(o_r, dtype=float))
 
 
 def ping_stream(
