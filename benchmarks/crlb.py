@@ -23,7 +23,7 @@ fewer for a quick look. ``--seed-list`` takes given seeds instead.
 
 Usage:  python benchmarks/crlb.py [--scenario seed-4.1-nav-correction]
         [--methods batch abe-ekf] [--seeds 20 | --seed-list 41 1 2] [--jobs 1]
-        [--config JSON] [--json out/crlb.json]
+        [--config JSON] [--override JSON] [--json out/crlb.json]
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from graphslam.backend.crlb import TRUE_NOISE_NOTES, posterior_crb
 from graphslam.backend.metrics import metrics
 from graphslam.backend.screening import screen
 from graphslam.baselines.contract import METHODS, estimator_for
-from graphslam.scenarios.config import load_scenario
+from graphslam.scenarios.config import load_scenario, scenario_with_overrides
 
 # (metric name, printed label, unit)
 QUANTITIES = (
@@ -60,9 +60,12 @@ QUANTITIES = (
 )
 
 
-def one_seed(scenario: str, seed: int, methods: list[str], options: dict) -> dict:
+def one_seed(
+    scenario: str, seed: int, methods: list[str], options: dict, override: dict | None = None
+) -> dict:
     """CRB (model and true noise) and every method's metrics on one simulated log."""
-    log = load_scenario(scenario).simulate(seed=seed)
+    preset = scenario_with_overrides(scenario, override) if override else load_scenario(scenario)
+    log = preset.simulate(seed=seed)
     config = SmootherConfig().with_options(**options)
     t0 = time.perf_counter()
     crb = posterior_crb(log, config)
@@ -166,6 +169,12 @@ def main() -> None:
         help="SmootherConfig options as JSON (the bounded graph and every method take them), "
         'e.g. {"seabed.roughness_m": 6}',
     )
+    ap.add_argument(
+        "--override",
+        type=json.loads,
+        default=None,
+        help='scenario overrides as JSON, e.g. a smooth seabed: {"world": {"roughness_rms_m": 0}}',
+    )
     ap.add_argument("--json", default="out/crlb.json", help="where the report goes")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
@@ -176,7 +185,7 @@ def main() -> None:
     ]
     options = json.loads(args.config)
     runs = Parallel(n_jobs=args.jobs)(
-        delayed(one_seed)(args.scenario, s, args.methods, options) for s in seeds
+        delayed(one_seed)(args.scenario, s, args.methods, options, args.override) for s in seeds
     )
     summary = summarize(runs, args.methods)
     report = {
@@ -185,6 +194,7 @@ def main() -> None:
         "seeds": seeds,
         "methods": args.methods,
         "config": options,
+        "override": args.override,
         "summary": summary,
         "true_noise_notes": dict(TRUE_NOISE_NOTES),
         "runs": runs,
