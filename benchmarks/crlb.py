@@ -17,13 +17,19 @@ CRB) over the same seeds; the table gives both and RMSE/√CRB against each
 bound. A ratio near 1 is an efficient estimator of that model; below 1
 against the model's bound means the model's noise is inflated.
 
+With ``--pull``, a second table: the Gauss-Newton step from the truth split
+by factor group (:func:`graphslam.backend.crlb.truth_pull`), RMS over the
+seeds in the metrics' terms, ranked by the mean Mahalanobis size of each
+group's EOF part; the whole step's beside the bound (and its EOF dof, what
+the mean Mahalanobis size is when every factor's noise is what it says).
+
 Seeds: ``--seeds N`` spawns N from ``SeedSequence(2026)`` (those of
 ``benchmarks/consistency_mc.py``), default 20, the fewest for a claim;
 fewer for a quick look. ``--seed-list`` takes given seeds instead.
 
 Usage:  python benchmarks/crlb.py [--scenario seed-4.1-nav-correction]
         [--methods batch abe-ekf] [--seeds 20 | --seed-list 41 1 2] [--jobs 1]
-        [--config JSON] [--override JSON] [--json out/crlb.json]
+        [--config JSON] [--override JSON] [--pull] [--json out/crlb.json]
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ import numpy as np
 from joblib import Parallel, delayed
 
 from graphslam.backend.config import SmootherConfig
-from graphslam.backend.crlb import TRUE_NOISE_NOTES, posterior_crb
+from graphslam.backend.crlb import PULL_QUANTITIES, TRUE_NOISE_NOTES, posterior_crb, truth_pull
 from graphslam.backend.metrics import metrics
 from graphslam.backend.screening import screen
 from graphslam.baselines.contract import METHODS, estimator_for
@@ -61,7 +67,12 @@ QUANTITIES = (
 
 
 def one_seed(
-    scenario: str, seed: int, methods: list[str], options: dict, override: dict | None = None
+    scenario: str,
+    seed: int,
+    methods: list[str],
+    options: dict,
+    override: dict | None = None,
+    pull: bool = False,
 ) -> dict:
     """CRB (model and true noise) and every method's metrics on one simulated log."""
     preset = scenario_with_overrides(scenario, override) if override else load_scenario(scenario)
@@ -77,6 +88,16 @@ def one_seed(
         "crb_info": crb.info,
         "methods": {},
     }
+    if pull:
+        p = truth_pull(log, config)
+        out["pull"] = {
+            "groups": p.groups,
+            "total": p.total,
+            "sqrt_crb": p.sqrt_crb,
+            "eof_mahalanobis": p.eof_mahalanobis,
+            "eof_dof": p.eof_dof,
+            "group_eof_mahalanobis": p.group_eof_mahalanobis,
+        }
     for name in methods:
         t0 = time.perf_counter()
         est = estimator_for(name, config).estimate(log)
@@ -123,6 +144,36 @@ def _f(x: float, spec: str = ".3g") -> str:
     if x is None or not math.isfinite(x):
         return "—"
     return format(x, spec)
+
+
+def pull_table(runs: list[dict]) -> str:
+    """Per factor group, the RMS over seeds of its part of the Gauss-Newton step from the truth."""
+    groups = sorted({g for r in runs for g in r["pull"]["groups"]})
+    heads = ["factor group"] + [q for q in PULL_QUANTITIES] + ["EOF Mahalanobis² (mean)"]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+
+    def row(label, parts, maha):
+        cells = [label]
+        for q in PULL_QUANTITIES:
+            size = math.sqrt(_mean_square(p.get(q) for p in parts)) if parts else math.nan
+            cells.append(_f(size))
+        cells.append(_f(float(np.mean(maha)) if maha else math.nan))
+        return "| " + " | ".join(cells) + " |"
+
+    ranked = sorted(
+        groups,
+        key=lambda g: -np.mean([r["pull"]["group_eof_mahalanobis"].get(g, 0.0) for r in runs]),
+    )
+    for g in ranked:
+        parts = [r["pull"]["groups"][g] for r in runs if g in r["pull"]["groups"]]
+        maha = [r["pull"]["group_eof_mahalanobis"][g] for r in runs if g in r["pull"]["groups"]]
+        lines.append(row(g, parts, maha))
+    lines.append(row("**whole step**", [r["pull"]["total"] for r in runs],
+                     [r["pull"]["eof_mahalanobis"] for r in runs]))  # fmt: skip
+    bound = [r["pull"]["sqrt_crb"] for r in runs]
+    dof = [r["pull"]["eof_dof"] for r in runs]
+    lines.append(row("√CRB (model; EOF: its dof)", bound, dof))
+    return "\n".join(lines)
 
 
 def table(summary: dict, methods: list[str]) -> str:
@@ -175,6 +226,11 @@ def main() -> None:
         default=None,
         help='scenario overrides as JSON, e.g. a smooth seabed: {"world": {"roughness_rms_m": 0}}',
     )
+    ap.add_argument(
+        "--pull",
+        action="store_true",
+        help="also the Gauss-Newton step from the truth by factor group (crlb.truth_pull)",
+    )
     ap.add_argument("--json", default="out/crlb.json", help="where the report goes")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
@@ -185,7 +241,8 @@ def main() -> None:
     ]
     options = json.loads(args.config)
     runs = Parallel(n_jobs=args.jobs)(
-        delayed(one_seed)(args.scenario, s, args.methods, options, args.override) for s in seeds
+        delayed(one_seed)(args.scenario, s, args.methods, options, args.override, args.pull)
+        for s in seeds
     )
     summary = summarize(runs, args.methods)
     report = {
@@ -213,6 +270,13 @@ def main() -> None:
     )
     for key, note in TRUE_NOISE_NOTES.items():
         print(f"- {key}: {note}")
+    if args.pull:
+        print()
+        print(
+            "Gauss-Newton step from the truth (model noise), by factor group, RMS over seeds; "
+            "a group whose part exceeds the bound pulls with an error its noise does not cover"
+        )
+        print(pull_table(runs))
     print(f"report: {out}")
 
 

@@ -11,11 +11,13 @@ on contact depth must be the tighter one.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from graphslam.backend.config import SmootherConfig
-from graphslam.backend.crlb import TrueNoise, posterior_crb
+from graphslam.backend.crlb import PULL_QUANTITIES, TrueNoise, posterior_crb, truth_pull
 from graphslam.backend.graph import FIX_RESET_SIGMA_MPS, smooth_batch
 from graphslam.missionlog.pings import SensorFigures, displacement_sigmas
 from graphslam.scenarios.config import scenario_with_overrides
@@ -146,3 +148,50 @@ def test_sparse_marginals_match_the_dense_inverse(contact_log, contact_bounds):
     np.testing.assert_allclose(dense.position_cov_m2, sparse.position_cov_m2, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(dense.contact_cov_m2, sparse.contact_cov_m2, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(dense.eof_cov[0], sparse.eof_cov[0], rtol=1e-6, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def contact_pull(contact_log):
+    return truth_pull(contact_log, GAUSSIAN)
+
+
+def test_truth_pull_rests_on_the_bounds_information(contact_pull, contact_bounds):
+    """Its own bound (the inverse of the same information) is posterior_crb's model bound."""
+    model = contact_bounds.bounds["model"].sqrt_crb
+    np.testing.assert_allclose(
+        contact_pull.sqrt_crb["contact_depth_rmse_m"], model["contact_depth_rmse_m"], rtol=1e-6
+    )
+    # posterior_crb's SSP bound adds the basis' misfit of the true profile in quadrature.
+    floor = contact_bounds.info["ssp_representation_rms_mps"]
+    np.testing.assert_allclose(
+        np.hypot(contact_pull.sqrt_crb["ssp_rms_mps"], floor), model["ssp_rms_mps"], rtol=1e-6
+    )
+    assert contact_pull.eof_dof == contact_bounds.bounds["model"].eof_cov[0].shape[0]
+    expected = {"ins_odometry", "fix_and_depth", "velocimeter", "seabed", "acoustic", "eof_prior"}
+    assert expected <= set(contact_pull.groups)
+    for sizes in [contact_pull.total, *contact_pull.groups.values()]:
+        assert set(sizes) == set(PULL_QUANTITIES)
+
+
+def test_a_biased_sensor_is_the_group_that_pulls(contact_log, contact_pull):
+    """A velocimeter reading 10 m/s fast pulls the profile from the truth far beyond the bound
+    (its σ is the sensor's and the EOF representation error at the array, about 1.7 m/s
+    here): its group ranks first, its Mahalanobis size grows a hundredfold."""
+    vel = contact_log.velocimeter
+    biased = dataclasses.replace(
+        contact_log, velocimeter=dataclasses.replace(vel, speed_mps=vel.speed_mps + 10.0)
+    )
+    pull = truth_pull(biased, GAUSSIAN)
+    ranking = sorted(pull.group_eof_mahalanobis, key=pull.group_eof_mahalanobis.get)
+    assert ranking[-1] == "velocimeter"
+    before = contact_pull.group_eof_mahalanobis["velocimeter"]
+    assert pull.group_eof_mahalanobis["velocimeter"] > 100.0 * max(before, 0.01)
+    assert pull.eof_mahalanobis > 10.0 * pull.eof_dof
+    # Nothing else in the log changed: the other groups pull as before.
+    np.testing.assert_allclose(
+        pull.groups["ins_odometry"]["position_rmse_m"],
+        contact_pull.groups["ins_odometry"]["position_rmse_m"],
+        rtol=1e-4,
+    )
+    with pytest.raises(ValueError, match="no truth"):
+        truth_pull(contact_log.without_truth())

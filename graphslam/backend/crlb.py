@@ -564,3 +564,193 @@ def posterior_crb(
         "n_epochs": builder.n_epochs(),
     }
     return CrbResult(bounds=bounds, truth=truth, info=info)
+
+
+# ---------------------------------------------------------------------------
+# which factors pull the estimate away from the truth
+# ---------------------------------------------------------------------------
+
+#: Factor groups of :func:`truth_pull`, by factor class and the letters of its variables.
+FACTOR_GROUPS: Mapping[str, str] = {
+    "LinearContainerFactor:xxb": "ins_odometry",
+    "BetweenFactorVector:bb": "bias_walk",
+    "PriorFactorVector:b": "bias_prior",
+    "LinearContainerFactor:x": "fix_and_depth",
+    "CustomFactor:xa": "velocimeter",
+    "CustomFactor:x": "velocimeter",
+    "CustomFactor:xsa": "seabed",
+    "CustomFactor:xs": "seabed",
+    "CustomFactor:ls": "on_seabed",
+    "BetweenFactorVector:xl": "contact_prior",
+    "PriorFactorVector:a": "eof_prior",
+    "BetweenFactorVector:aa": "eof_walk",
+    "LinearContainerFactor:aa": "eof_crossing",
+    "PriorFactorVector:s": "seabed_prior",
+}
+
+#: The quantities a pull is measured in (names of :func:`metrics.metrics`).
+PULL_QUANTITIES = ("ssp_rms_mps", "contact_depth_rmse_m", "position_rmse_m")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class TruthPull:
+    """:func:`truth_pull`'s answer.
+
+    Attributes
+    ----------
+    groups : dict
+        Per factor group (:data:`FACTOR_GROUPS`' names, "acoustic", or
+        "Class:letters" for others), the size of its part of the step, per
+        quantity of :data:`PULL_QUANTITIES`.
+    total : dict
+        The same for the whole step.
+    sqrt_crb : dict
+        The model's √CRB of the same quantities (the size the step has, on
+        average, when every factor's noise is what it says).
+    eof_mahalanobis : float
+        δaᵀ P⁻¹ δa of the step's EOF part summed over epochs, P the bound of
+        the coefficients; its expectation is ``eof_dof`` when the model holds.
+    eof_dof : int
+    group_eof_mahalanobis : dict
+        The same of each group's part alone (not additive: the parts are
+        correlated), a ranking of which factors pull the profile.
+    """
+
+    groups: dict
+    total: dict
+    sqrt_crb: dict
+    eof_mahalanobis: float
+    eof_dof: int
+    group_eof_mahalanobis: dict
+
+
+def _group_name(factor) -> str:
+    letters = "".join(chr(gtsam.Symbol(k).chr()) for k in factor.keys())
+    name = f"{type(factor).__name__}:{letters}"
+    return FACTOR_GROUPS.get(name, name)
+
+
+def truth_pull(log_with_truth: MissionLog, config: SmootherConfig | None = None) -> TruthPull:
+    """The Gauss–Newton step from the truth, and each factor group's part of it.
+
+    The batch smoother's graph with its own (Gaussian) noise, linearized at
+    the truth of every variable (:func:`truth_values`), with each factor's
+    residual there: δ = H⁻¹ Σ_g J_gᵀ r_g is the step the smoother takes from
+    the truth, and δ_g = H⁻¹ J_gᵀ r_g the part group g pulls. Where every
+    factor's noise is what it says, δ ~ N(0, H⁻¹): the step is the size of
+    the bound and ``eof_mahalanobis`` about ``eof_dof``. A group whose part
+    is larger than the bound pulls the estimate from the truth with an error
+    its noise model does not cover (a bias, or correlated errors counted as
+    independent). Sizes are measured as the metrics measure errors: the
+    SSP's RMS over the insonified column of every ping, the RMS of the
+    contacts' depths, the RMS over pings of the 3-D position.
+    """
+    from scipy import sparse
+    from scipy.sparse.linalg import splu
+
+    if log_with_truth.truth is None:
+        raise ValueError("truth_pull: the log has no truth (log_with_truth.truth is None)")
+    config = config or SmootherConfig()
+    log = screen(log_with_truth)[0]
+    builder, rest, values, terms = _build(log, _gaussian(config))
+    truth, contacts, _, _, columns = truth_values(builder, log, values, terms)
+    offset, n = {}, 0
+    for key in truth.keys():
+        offset[key] = n
+        n += truth.atVector(key).size
+    rows: dict[str, list] = {}
+
+    def add(group, keys, blocks, rhs):
+        mat = np.zeros((rhs.size, n))
+        for key, block in zip(keys, blocks, strict=True):
+            mat[:, offset[key] : offset[key] + block.shape[1]] = block
+        rows.setdefault(group, []).append((sparse.csr_matrix(mat), np.asarray(rhs, float)))
+
+    for i in range(rest.size()):
+        factor = rest.at(i)
+        if factor is None:
+            continue
+        lin = factor.linearize(truth)
+        if not isinstance(lin, gtsam.JacobianFactor):
+            lin = gtsam.JacobianFactor(lin)
+        mat, rhs = lin.jacobian()
+        blocks, col = [], 0
+        for key in lin.keys():
+            dim = truth.atVector(key).size
+            blocks.append(mat[:, col : col + dim])
+            col += dim
+        add(_group_name(factor), list(lin.keys()), blocks, rhs)
+    for term in terms:
+        keys = list(term.keys)
+        sonar, contact = truth.atVector(keys[0]), truth.atVector(keys[1])
+        coeff = truth.atVector(keys[2]) if len(keys) == 3 else None
+        err, hs, hc, ha, ok = term.evaluation(sonar, contact, coeff)
+        if not ok:
+            continue
+        root = term.sqrt_information
+        jacs = [hs, hc] + ([ha] if coeff is not None else [])
+        blocks = [root @ np.asarray(h, float) for h in jacs]
+        add("acoustic", keys, blocks, -root @ np.asarray(err, float))
+    hessian = sparse.csc_matrix((n, n))
+    gradients = {}
+    for group, parts in rows.items():
+        jac = sparse.vstack([m for m, _ in parts]).tocsc()
+        rhs = np.concatenate([r for _, r in parts])
+        hessian = hessian + jac.T @ jac
+        gradients[group] = jac.T @ rhs
+    solve = splu(hessian.tocsc()).solve
+    steps = {g: solve(v) for g, v in gradients.items()}
+    total = np.sum(list(steps.values()), axis=0)
+
+    epochs = sorted(e for e in range(builder.n_epochs()) if builder.model_of(e).n_coefficients)
+    eof_slices = {e: slice(offset[A(e)], offset[A(e)] + builder.model_of(e).n_coefficients)
+                  for e in epochs}  # fmt: skip
+    eof_cov = {}
+    for e, sl in eof_slices.items():
+        unit = np.zeros((n, sl.stop - sl.start))
+        unit[sl, :] = np.eye(sl.stop - sl.start)
+        eof_cov[e] = solve(unit)[sl, :]
+    js = sorted(contacts)
+    z_index = [offset[L(j)] + 2 for j in js]
+    x_slices = [slice(offset[X(k)], offset[X(k)] + 3) for k in range(len(log.pings))]
+
+    def sizes(step) -> dict:
+        ssp = [
+            (basis.speed_jacobian()[col] @ step[eof_slices[e]]) ** 2
+            for e, basis, col, _ in columns
+            if basis is not None and e in eof_slices
+        ]
+        every = np.concatenate(ssp) if ssp else np.zeros(0)
+        pos = np.array([step[s] @ step[s] for s in x_slices])
+        return {
+            "ssp_rms_mps": float(np.sqrt(np.mean(every))) if every.size else float("nan"),
+            "contact_depth_rmse_m": float(np.sqrt(np.mean(step[z_index] ** 2)))
+            if js
+            else float("nan"),
+            "position_rmse_m": float(np.sqrt(np.mean(pos))),
+        }
+
+    def mahalanobis(step) -> float:
+        return float(
+            sum(step[sl] @ np.linalg.solve(eof_cov[e], step[sl]) for e, sl in eof_slices.items())
+        )
+
+    ssp_var = [
+        np.sum((basis.speed_jacobian()[col] @ eof_cov[e]) * basis.speed_jacobian()[col], axis=1)
+        for e, basis, col, _ in columns
+        if basis is not None and e in eof_slices
+    ]
+    every_var = np.concatenate(ssp_var) if ssp_var else np.zeros(0)
+    z_var = [solve(np.eye(n)[:, i])[i] for i in z_index]
+    bound = {
+        "ssp_rms_mps": float(np.sqrt(np.mean(every_var))) if every_var.size else float("nan"),
+        "contact_depth_rmse_m": float(np.sqrt(np.mean(z_var))) if js else float("nan"),
+    }
+    return TruthPull(
+        groups={g: sizes(s) for g, s in steps.items()},
+        total=sizes(total),
+        sqrt_crb=bound,
+        eof_mahalanobis=mahalanobis(total),
+        eof_dof=sum(sl.stop - sl.start for sl in eof_slices.values()),
+        group_eof_mahalanobis={g: mahalanobis(s) for g, s in steps.items()},
+    )
