@@ -1,12 +1,14 @@
 """The factor-graph smoother end to end on a small simulated log with a known water column."""
 
+import gtsam
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
 from graphslam.backend.dead_reckoning import dead_reckoning
 from graphslam.backend.graph import SmootherConfig, smooth_batch, smooth_online
-from graphslam.factors.keys import L, X
+from graphslam.backend.online import _compressed
+from graphslam.factors.keys import A, L, S, X
 from graphslam.scenarios.config import parse_scenario
 
 TOML = """
@@ -95,7 +97,8 @@ def test_frozen_factors_keep_online_as_close_to_batch(log, online, batch):
     run's (measured: contacts 0.033 σ both, positions 0.008 against 0.011 σ, bias 0.10
     against 0.09 σ), so :func:`test_online_and_batch_agree`'s tolerances hold."""
     frozen = smooth_online(log, CONFIG.with_options(**{"isam2.freeze_after_s": 3.0}))
-    assert online.info["frozen_factors"] == 0  # 21 s of log: nothing is 60 s old
+    # 21 s of log: nothing is 60 s old; only the seabed factors are frozen (after 0 s)
+    assert online.info["frozen_factors"] == online.info["frozen_seabed_factors"]
     assert frozen.info["frozen_factors"] >= 20, frozen.info["frozen_factors"]
     assert frozen.info["acoustic_evaluations"] < 0.7 * online.info["acoustic_evaluations"]
     for field, cov, tol in (
@@ -105,6 +108,56 @@ def test_frozen_factors_keep_online_as_close_to_batch(log, online, batch):
     ):
         sig = np.sqrt(np.einsum("kii->ki", getattr(frozen, cov)))
         assert np.all(np.abs(getattr(frozen, field) - getattr(batch, field)) <= tol * sig), field
+
+
+def test_seabed_factors_frozen_at_once_keep_online_as_close_to_batch(log, online, batch):
+    """``isam2.seabed_freeze_after_s`` (0 s by default): each seabed factor is frozen at
+    the update after the one that added it, so no later relinearization of its pose or
+    patch re-inverts its returns. On this log 7 of its 8 seabed factors are frozen (the
+    last ping's stays live) and the estimates stay as close to the batch smoother's as
+    with them live for 60 s (measured: contacts 0.034 against 0.033 σ, positions 0.011
+    σ both, bias 0.09 σ both), within :func:`test_online_and_batch_agree`'s tolerances."""
+    live = smooth_online(log, CONFIG.with_options(**{"isam2.seabed_freeze_after_s": None}))
+    assert live.info["frozen_factors"] == 0
+    assert online.info["frozen_seabed_factors"] >= 5, online.info["frozen_seabed_factors"]
+    for field, cov, tol in (
+        ("position_m", "position_cov_m2", 0.1),
+        ("contact_m", "contact_cov_m2", 0.1),
+        ("bias_mps", "bias_cov", 0.2),
+    ):
+        for est in (online, live):
+            sig = np.sqrt(np.einsum("kii->ki", getattr(est, cov)))
+            assert np.all(np.abs(getattr(est, field) - getattr(batch, field)) <= tol * sig), field
+
+
+def test_frozen_factor_compressed_to_its_unknowns_is_the_same_system():
+    """A frozen factor with more rows than unknowns (a seabed factor: 32 returns on
+    pose, patch and EOF coefficients) is handed to iSAM2 as the R of its QR: the same
+    information matrix and vector, the same error up to a constant, 11 rows."""
+    rng = np.random.default_rng(3)
+    keys = [X(1), S(0), A(0)]
+    dims = [3, 3, 5]
+    blocks = [rng.normal(size=(32, d)) for d in dims]
+    b = rng.normal(size=32)
+    full = gtsam.JacobianFactor(
+        keys[0], blocks[0], keys[1], blocks[1], keys[2], blocks[2], b,
+        gtsam.noiseModel.Unit.Create(32),
+    )
+    point = gtsam.Values()
+    for key, d in zip(keys, dims, strict=True):
+        point.insert(key, rng.normal(size=d))
+    small = _compressed(full, point)
+    assert small.rows() == 11
+    assert_allclose(small.augmentedInformation()[:11], full.augmentedInformation()[:11], atol=1e-10)
+    steps = []
+    for _ in range(3):
+        step = gtsam.VectorValues()
+        for key, d in zip(keys, dims, strict=True):
+            step.insert(key, rng.normal(size=d))
+        steps.append(full.error(step) - small.error(step))
+    assert_allclose(steps, steps[0], atol=1e-9)  # the discarded constant only
+    short = gtsam.JacobianFactor(keys[0], blocks[0][:3], b[:3], gtsam.noiseModel.Unit.Create(3))
+    assert _compressed(short, point) is short  # nothing to gain: kept as it is
 
 
 def test_estimates_are_consistent_with_their_covariance(log, online):

@@ -35,6 +35,10 @@ BAD = [
     (Isam2Config, "optimizer", "newton"),
     (Isam2Config, "relinearize_threshold", (("x", 1.0),)),
     (Isam2Config, "freeze_after_s", 0.0),
+    (Isam2Config, "seabed_freeze_after_s", -1.0),
+    (Isam2Config, "seabed_freeze_after_s", float("inf")),
+    (Isam2Config, "refresh_seabed_per_update", -1),
+    (Isam2Config, "refresh_waits_for_eof", 1),
     (BatchConfig, "iterations", 0),
     (SeabedConfig, "roughness_m", -2.0),
     (SeabedConfig, "returns_per_ping", 2),
@@ -50,6 +54,14 @@ BAD = [
 def test_every_part_refuses_a_bad_value_naming_it(config_type, name, value):
     with pytest.raises(ValueError, match=rf"{config_type.__name__}\.{name} = "):
         config_type(**{name: value})
+
+
+def test_seabed_freeze_horizon_is_at_most_the_others():
+    assert Isam2Config(seabed_freeze_after_s=0.0).seabed_freeze_after_s == 0.0
+    assert Isam2Config(freeze_after_s=30.0, seabed_freeze_after_s=30.0)
+    assert Isam2Config(freeze_after_s=None, seabed_freeze_after_s=90.0)  # nothing frozen
+    with pytest.raises(ValueError, match=r"Isam2Config\.seabed_freeze_after_s = 40\.0 must be"):
+        Isam2Config(freeze_after_s=30.0, seabed_freeze_after_s=40.0)
 
 
 def test_options_by_flat_dotted_nested_or_part_name():

@@ -207,6 +207,31 @@ class Isam2Config:
         first: a large change of the profile is spread over the next pings
         instead of one update re-tracing every ray of the mission (0: never)
         [20].
+    seabed_freeze_after_s : float or None
+        The seabed factors (a ping's bottom returns on a patch) are frozen
+        once older than this (s), at most ``freeze_after_s``; 0 freezes each
+        at the update after the one that added it, at the linearization it
+        was added with. They are linear in the patch plane and nearly so in
+        the pose (the plane's slope times a horizontal move), and their
+        dependence on the EOF coefficients is kept up to date by the
+        refresh, but each evaluation inverts its ~32 returns by ray
+        tracing (2-5 ms): live for 60 s, every relinearization of the
+        coefficients or of a patch re-inverted the last minute's fans (20-40
+        factors, 50-80 ms of the p99 updates on seed-5.2-revisit). None: as
+        ``freeze_after_s`` [0.0: the same position, contact depth and SSP
+        errors there to 2 %, docs/performance.md].
+    refresh_seabed_per_update : int
+        At most this many of an update's ``refresh_per_update`` refreshed
+        factors are seabed factors, the next stale ones waiting for the
+        next update: one costs 2-20 ms (it inverts its returns again),
+        an acoustic factor 0.1 ms [2; 1 left the seed-5.2-revisit profile
+        1.40 m/s off against 1.25].
+    refresh_waits_for_eof : bool
+        No refresh in an update that relinearizes the EOF coefficients
+        (their step past the threshold, iSAM2's own test before the update):
+        that update relinearizes every live factor and re-eliminates most of
+        the tree already, the slowest of the run; the stale factors are
+        refreshed from the next one on [True].
     """
 
     relinearize_threshold: float | tuple[tuple[str, float], ...] = RELINEARIZE_THRESHOLDS
@@ -214,12 +239,30 @@ class Isam2Config:
     optimizer: str = "gauss-newton"
     freeze_after_s: float | None = 60.0
     refresh_per_update: int = 20
+    seabed_freeze_after_s: float | None = 0.0
+    refresh_seabed_per_update: int = 2
+    refresh_waits_for_eof: bool = True
 
     def __post_init__(self) -> None:
-        check_config(self, positive=("freeze_after_s",), integer_min={"refresh_per_update": 0})
+        check_config(
+            self,
+            positive=("freeze_after_s",),
+            integer_min={"refresh_per_update": 0, "refresh_seabed_per_update": 0},
+        )
+        if self.seabed_freeze_after_s is not None:
+            check_config(self, non_negative=("seabed_freeze_after_s",))
+            if (
+                self.freeze_after_s is not None
+                and self.seabed_freeze_after_s > self.freeze_after_s
+            ):
+                raise ValueError(
+                    f"Isam2Config.seabed_freeze_after_s = {self.seabed_freeze_after_s!r} "
+                    f"must be at most freeze_after_s = {self.freeze_after_s!r}"
+                )
         _check_thresholds(type(self).__name__, self.relinearize_threshold)
         check_choice(self, "factorization", ("QR", "CHOLESKY"))
         check_choice(self, "optimizer", ("gauss-newton", "dogleg"))
+        check_flags(self, "refresh_waits_for_eof")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -104,6 +104,38 @@ def _error_text(exc: BaseException) -> str:
     return text.split(" Thrown when")[0][:300]
 
 
+def _is_seabed(factor) -> bool:
+    """A seabed factor (:func:`graphslam.factors.seabed.seabed_factor`): on a pose and a
+    seabed patch (a contact's on-seabed factor is on a contact and a patch)."""
+    kinds = {chr(gtsam.Symbol(key).chr()) for key in factor.keys()}
+    return "x" in kinds and "s" in kinds
+
+
+def _compressed(linear: gtsam.GaussianFactor, point: gtsam.Values) -> gtsam.GaussianFactor:
+    """A linear factor with more rows than unknowns as the R of its QR: the same system.
+
+    ``linear`` is whitened, ‖A δ − b‖²; with Q R = [A | b], ‖A δ − b‖² = ‖R_A δ − r_b‖² + ρ²
+    for the first n rows of R (n unknowns) and the constant ρ² of the row below, so the
+    compressed factor gives iSAM2 the same information and the same step, with fewer rows
+    to eliminate (a seabed factor: 32 returns on 11 unknowns with 5 EOF modes).
+    """
+    keys = list(linear.keys())
+    if not isinstance(linear, gtsam.JacobianFactor) or not 1 <= len(keys) <= 3:
+        return linear
+    if linear.isConstrained():
+        return linear
+    dims = [point.atVector(key).size for key in keys]
+    n = sum(dims)
+    ab = linear.augmentedJacobian()  # whitened [A | b]
+    if ab.shape[0] <= n + 1 or ab.shape[1] != n + 1:
+        return linear
+    r = np.linalg.qr(ab, mode="r")[:n]
+    args = []
+    for key, lo, hi in zip(keys, np.cumsum([0, *dims[:-1]]), np.cumsum(dims), strict=True):
+        args += [key, r[:, lo:hi]]
+    return gtsam.JacobianFactor(*args, r[:, n], gtsam.noiseModel.Unit.Create(n))
+
+
 def _weak_priors(keys, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
     graph = gtsam.NonlinearFactorGraph()
     for key in keys:
@@ -157,6 +189,12 @@ class _RecoveringSolver:
             config.isam2.freeze_after_s
         )
         self.live: list[tuple[float, list[int], list[int]]] = []
+        # The seabed factors of recent pings, frozen after ``isam2.seabed_freeze_after_s``.
+        self.seabed_freeze_after_s = None
+        if self.freeze_after_s is not None:
+            sb = config.isam2.seabed_freeze_after_s
+            self.seabed_freeze_after_s = self.freeze_after_s if sb is None else float(sb)
+        self.live_seabed: list[tuple[float, list[int]]] = []
         # Poses and biases of frozen pings: all their factors are linear, so iSAM2 is
         # told not to relinearize them (noRelinKeys; the same solution, without
         # re-eliminating their cliques and every ancestor when the track shifts).
@@ -168,8 +206,10 @@ class _RecoveringSolver:
         self.stale: list[int] = []  # frozen factors to linearize again, farthest first
         self.n_frozen = 0
         self.n_refreshed = 0
+        self.n_frozen_seabed = 0
         vectors = threshold_vectors(config, self.eof_modes, mode_peaks)
         self.a_threshold = vectors.get("a") if isinstance(vectors, dict) else None
+        self.refresh_waits = config.isam2.refresh_waits_for_eof
         self._start()
 
     def _start(self) -> None:
@@ -227,6 +267,7 @@ class _RecoveringSolver:
             estimate = self._recover(k, graph, values, stamps, known, exc)
             # A fresh solver holds every factor as it came: nothing is frozen any more.
             self.live.clear()
+            self.live_seabed.clear()
             self.frozen.clear()
             self.stale.clear()
             self.settled = gtsam.KeyList()
@@ -244,14 +285,19 @@ class _RecoveringSolver:
             self.pending_settled.clear()
             self.n_frozen += sum(1 for _, _, e in swaps if not e.refreshes)
             self.n_refreshed += sum(1 for _, _, e in swaps if e.refreshes)
+            self.n_frozen_seabed += sum(
+                1 for _, _, e in swaps if not e.refreshes and _is_seabed(e.factor)
+            )
             if self.freeze_after_s is not None and time_s is not None:
-                traced = [
-                    idx
-                    for i, idx in enumerate(self.new_indices[:n])
-                    if isinstance(graph.at(i), gtsam.CustomFactor)
-                ]
+                traced, seabed = [], []
+                for i, idx in enumerate(self.new_indices[:n]):
+                    factor = graph.at(i)
+                    if isinstance(factor, gtsam.CustomFactor):
+                        (seabed if _is_seabed(factor) else traced).append(idx)
                 own = [key for key in values.keys() if chr(gtsam.Symbol(key).chr()) in "xb"]
                 self.live.append((float(time_s), traced, own))
+                if seabed:
+                    self.live_seabed.append((float(time_s), seabed))
         self.stamps.update(stamps)
         return estimate
 
@@ -264,7 +310,8 @@ class _RecoveringSolver:
             point.insert(key, value)
             if chr(gtsam.Symbol(key).chr()) == "a":
                 coeff = (key, value.copy())
-        return gtsam.LinearContainerFactor(factor.linearize(point), point), coeff
+        linear = _compressed(factor.linearize(point), point)
+        return gtsam.LinearContainerFactor(linear, point), coeff
 
     def _freeze(self, time_s) -> list:
         """The ray-traced factors of pings older than ``freeze_after_s``, as iSAM2 holds them.
@@ -279,14 +326,21 @@ class _RecoveringSolver:
         if self.freeze_after_s is None or time_s is None:
             return swaps
         factors = self.solver.getFactorsUnsafe()
+        due = []
+        # Seabed factors first: their horizon is at most the others' (Isam2Config).
+        while self.live_seabed and (
+            self.live_seabed[0][0] < float(time_s) - self.seabed_freeze_after_s
+        ):
+            due.extend(self.live_seabed.pop(0)[1])
         while self.live and self.live[0][0] < float(time_s) - self.freeze_after_s:
             _, indices, own = self.live.pop(0)
             # The ping's pose and bias: every factor on them is linear from now on.
             self.pending_settled.extend(own)
-            for idx in indices:
-                factor = factors.at(idx)
-                linear, coeff = self._linearized(factor)
-                swaps.append((idx, linear, _Frozen(factor, coeff)))
+            due.extend(indices)
+        for idx in due:
+            factor = factors.at(idx)
+            linear, coeff = self._linearized(factor)
+            swaps.append((idx, linear, _Frozen(factor, coeff)))
         return swaps
 
     def _refresh(self) -> list:
@@ -297,7 +351,10 @@ class _RecoveringSolver:
         (a profile that changed since: the Jacobians of its rays did too).
         At most ``isam2.refresh_per_update`` of them per update, the
         farthest first, so the work of a large change of the profile is
-        spread over the following pings instead of one update.
+        spread over the following pings instead of one update; of them at
+        most ``isam2.refresh_seabed_per_update`` seabed factors (each inverts
+        its returns again), and none in an update that relinearizes the
+        coefficients itself (``isam2.refresh_waits_for_eof``).
         """
         budget = self.config.isam2.refresh_per_update
         if not self.frozen or not budget or self.a_threshold is None:
@@ -307,21 +364,47 @@ class _RecoveringSolver:
             # The coefficients were relinearized: which frozen factors did that leave behind?
             self.a_seen = now
             moved = []
+            by_key: dict[int, tuple[list[int], list[np.ndarray]]] = {}
             for idx, entry in self.frozen.items():
                 if entry.coeff is not None:
-                    key, at = entry.coeff
-                    d = float(np.max(np.abs(now[key] - at) / self.a_threshold))
-                    if d > 1.0:
-                        moved.append((d, idx))
+                    indices, points = by_key.setdefault(entry.coeff[0], ([], []))
+                    indices.append(idx)
+                    points.append(entry.coeff[1])
+            for key, (indices, points) in by_key.items():
+                d = np.max(np.abs(now[key] - np.stack(points)) / self.a_threshold, axis=1)
+                moved += [(float(di), idx) for di, idx in zip(d, indices, strict=True) if di > 1.0]
             self.stale = [idx for _, idx in sorted(moved, reverse=True)]
         swaps = []
-        while self.stale and len(swaps) < budget:
-            entry = self.frozen.pop(self.stale.pop(0), None)
+        if self.refresh_waits and self.stale and self._relinearizes_coefficients():
+            return swaps  # that update re-eliminates the whole tree already: refresh after it
+        seabed_budget = self.config.isam2.refresh_seabed_per_update
+        deferred = []  # seabed factors past their own budget: first in the next update
+        i = 0
+        while i < len(self.stale) and len(swaps) < budget:
+            idx = self.stale[i]
+            i += 1
+            entry = self.frozen.get(idx)
             if entry is None:
                 continue
+            if _is_seabed(entry.factor):
+                if seabed_budget <= 0:
+                    deferred.append(idx)
+                    continue
+                seabed_budget -= 1
+            del self.frozen[idx]
             linear, coeff = self._linearized(entry.factor)
             swaps.append((entry.index, linear, _Frozen(entry.factor, coeff, entry.refreshes + 1)))
+        self.stale = deferred + self.stale[i:]
         return swaps
+
+    def _relinearizes_coefficients(self) -> bool:
+        """Whether the coming update relinearizes EOF coefficients (their step past the
+        threshold, as iSAM2 checks it)."""
+        delta = self.solver.getDelta()
+        for key in self.a_keys:
+            if delta.exists(key) and np.any(np.abs(delta.at(key)) > self.a_threshold):
+                return True
+        return False
 
     def _recover(self, k, graph, values, stamps, known, first: Exception) -> gtsam.Values:
         init = gtsam.Values(known())
@@ -493,6 +576,7 @@ def smooth_online(
     est.info["factorization"] = state.factorization
     est.info["frozen_factors"] = state.n_frozen
     est.info["refreshed_factors"] = state.n_refreshed
+    est.info["frozen_seabed_factors"] = state.n_frozen_seabed
     if writer is not None:
         est.info["journal"] = journal_info | {"appended_pings": len(log.pings) - len(replay)}
     return est
