@@ -66,6 +66,7 @@ def run(args) -> dict:
         "scenario": args.scenario,
         "seed": args.seed,
         "override": args.override,
+        "config": args.config,
         "pings": len(log.pings),
         "detections": len(log.detections),
         "fan_cells": len(log.fan),
@@ -73,7 +74,7 @@ def run(args) -> dict:
         "simulate_s": time.perf_counter() - t0 - compile_s,
         "methods": {},
     }
-    config = SmootherConfig()
+    config = SmootherConfig().with_options(args.config)
     t0 = time.perf_counter()
     batch = smooth_batch(log, config)
     out["batch_s"] = time.perf_counter() - t0
@@ -144,6 +145,14 @@ def main(argv=None) -> int:
         metavar="JSON",
         help="scenario overrides as the studies take them, e.g. a 2-hour transit: "
         '\'{"trajectory": {"duration_s": 7200}}\'',
+    )
+    parser.add_argument(
+        "--config",
+        type=json.loads,
+        default=None,
+        metavar="JSON",
+        help="smoother options by name for every method (SmootherConfig.with_options), e.g. "
+        '\'{"isam2.seabed_freeze_after_s": 60}\'',
     )
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--json", metavar="FILE")
