@@ -12,21 +12,33 @@ is a plane
 
     d(e, n) = d0 + g_e (e - e0) + g_n (n - n0),
 
-a 3-vector variable S(p) = (d0, g_e, g_n) about the patch origin (e0, n0),
-and each return's residual is z_i - d(e_i, n_i) (m), whose noise is the
-seabed's roughness about the plane and the sonar's noise carried through
-the inversion.
+a 3-vector variable S(p) = (d0, g_e, g_n) about the patch origin (e0, n0).
+Each return's residual is its distance in measurement space from what the
+plane predicts: along the return's beam, the point of the plane whose
+forward eigenray (τ̂, θ̂) is nearest the measured (τ, θ) in σ units, and the
+whitened difference's component normal to that curve, in metres of depth
+(to first order z_i − d(e_i, n_i) of the point the return inverts to).
+Its noise is the seabed's roughness about the plane and the sonar's noise.
+Why not that depth difference itself: the inverted point and its
+Jacobians move with the measurement noise that makes the residual, and
+over a mission's thousands of returns that correlation adds up to a bias
+(an error in variables) that pulled the profile; at the nearest point the
+Jacobians depend on the noise only through its part along the curve,
+which is independent of the residual (tests/test_seabed.py).
 
-Derivatives come from the forward eigenray at the inverted point by the
-implicit function theorem: with F(R, z; z_s, c) = (τ, θ) the forward model,
-M = ∂F/∂(R, z) and the measured (τ, θ) held fixed,
-∂(R, z)/∂q = -M⁻¹ ∂F/∂q for q the sonar depth or a node speed, and
-∂(R, z)/∂(τ, θ) = M⁻¹ for the noise. Returns that cannot be inverted (the
-ray leaves the column, or its eigenray does not close) are inactive at that
-linearization point. All returns of one ping and patch make one factor, so
-the inversion and the eigenray search are vectorized; each component has
-its own Huber kernel (a square-root-ρ residual), so one outlier among them
-is down-weighted alone.
+The returns are inverted first (the start of the search, and which
+returns are usable): with F(R, z; z_s, c) = (τ, θ) the forward model, the
+inversion's derivatives come from the forward eigenray at the inverted
+point by the implicit function theorem (M = ∂F/∂(R, z),
+∂(R, z)/∂q = -M⁻¹ ∂F/∂q, ∂(R, z)/∂(τ, θ) = M⁻¹ for the noise of
+:func:`seabed_sigmas`). Returns that cannot be inverted (the ray leaves
+the column, or its eigenray does not close) or whose plane point has no
+eigenray are inactive at that linearization point. The distance's
+Jacobians are those of the forward eigenray at the nearest point
+(envelope theorem: exact there). All returns of one ping and patch make
+one factor, so the inversion and the eigenray search are vectorized; each
+component has its own Huber kernel (a square-root-ρ residual), so one
+outlier among them is down-weighted alone.
 """
 
 from __future__ import annotations
@@ -111,7 +123,9 @@ class _Inversion:
     cos_az: np.ndarray
 
 
-def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inversion:
+def _invert(
+    returns: FanReturns, model: SspModel, sonar, coefficients, *, jacobians: bool = True
+) -> _Inversion:
     ssp = model.nodes(coefficients)[0]
     n_nodes = ssp.n_nodes
     m = len(returns)
@@ -148,6 +162,20 @@ def _invert(returns: FanReturns, model: SspModel, sonar, coefficients) -> _Inver
     ok = np.isfinite(r) & np.isfinite(z) & (r > 0.0) & (z > sonar[2] - 1e3)
     if not ok.any():
         return empty
+    if not jacobians:  # the inverted points alone (no forward eigenray)
+        off = offset[:, 2] - dz_source
+        return _Inversion(
+            np.where(ok, sonar[0] + offset[:, 0] + r * sa, np.nan),
+            np.where(ok, sonar[1] + offset[:, 1] + r * ca, np.nan),
+            np.where(ok, z + off, np.nan),
+            np.where(ok, r, np.nan),
+            ok,
+            empty.d_rz_d_zs,
+            empty.d_rz_d_speed,
+            empty.d_rz_d_meas,
+            sa,
+            ca,
+        )
     idx = np.flatnonzero(ok)
     floor = float(max(z[idx].max(), sonar[2]))
     ext = ssp.extended_to(floor + 1.0)
@@ -223,33 +251,152 @@ def seabed_points(returns: FanReturns, model: SspModel, sonar, coefficients=None
     return inv.east, inv.north, inv.depth, inv.ok
 
 
-def seabed_error(returns: FanReturns, model: SspModel, sonar, plane, coefficients=None):
-    """Residuals z_i - d(e_i, n_i) (m) and Jacobians by sonar, plane and coefficients.
-
-    Returns ``(error (m,), H_sonar (m, 3), H_plane (m, 3), H_coeff (m, k), ok (m,))``;
-    rows where ``ok`` is False are zero.
-    """
-    inv = _invert(returns, model, sonar, coefficients)
-    m = len(returns)
+def _plane_rays(returns, model, sonar, plane, coefficients, idx, rng_m, ext, floor, dz_source):
+    """Forward eigenrays of returns ``idx`` to the points of the plane at horizontal ranges
+    ``rng_m`` along their beams: ``(up, meas (q, 2), d_sonar_z (q, 2), g_z (q, 2),
+    g_r (q, 2), d_speed (q, 2, nodes), east, north)``."""
+    offset = returns.sonar_offset_m[idx]
+    az = returns.heading_rad + returns.bearing_rad[idx]
+    sa, ca = np.sin(az), np.cos(az)
     d0, ge, gn = (float(v) for v in plane)
     e0, n0 = returns.origin_m
-    ok = inv.ok
+    east = sonar[0] + offset[:, 0] + rng_m * sa
+    north = sonar[1] + offset[:, 1] + rng_m * ca
+    depth = d0 + ge * (east - e0) + gn * (north - n0)
+    # The ray from the ping's mean source depth; a return's own vertical offset moves
+    # its target the other way (as in the inversion).
+    target = depth - (offset[:, 2] - dz_source)
+    q = idx.size
+    launched_up = (returns.elevation_rad[idx] > 0.0).astype(np.int64)
+    up, _, meas, d_sonar, d_contact, d_speed = fls_many(
+        ext.depth_m[None, :],
+        ext.speed_mps[None, :],
+        np.array([ext.n_nodes]),
+        np.zeros(q, dtype=np.int64),
+        np.broadcast_to(np.array([0.0, 0.0, float(sonar[2])]), (q, 3)),
+        returns.heading_rad,
+        np.stack([rng_m * sa, rng_m * ca, np.minimum(target, floor)], axis=1),
+        floor,
+        returns.elevation_rad[idx],
+        returns.two_way_time_s[idx],
+        returns.sigma_time_s,
+        returns.sigma_elevation_rad,
+        track=(launched_up, launched_up, np.abs(returns.elevation_rad[idx])),
+    )
+    g_z = d_contact[:, :2, 2]
+    g_r = np.einsum("qij,qj->qi", d_contact[:, :2, :2], np.stack([sa, ca], axis=1))
+    return up, meas[:, :2], d_sonar[:, :2, 2], g_z, g_r, d_speed[:, :2, :], east, north
+
+
+def seabed_error(
+    returns: FanReturns,
+    model: SspModel,
+    sonar,
+    plane,
+    coefficients=None,
+    *,
+    scale_m=None,
+    n_iter: int = 2,
+):
+    """Residuals of the returns against the plane, and Jacobians by sonar, plane and coefficients.
+
+    Each return's residual is its distance in measurement space from what the
+    plane predicts: the point of the plane along the return's beam (its
+    horizontal range R) whose forward eigenray's (τ̂, θ̂) is nearest the
+    measured (τ, θ) in σ units (Gauss–Newton on R from the inverted point,
+    ``n_iter`` steps), the whitened difference's component normal to the
+    curve R → (τ̂, θ̂). In metres: times ``scale_m`` (m,), the depth one σ unit
+    is worth (a factor's is fixed; None: at this point, 1 / (n̂ · W ∂(τ̂, θ̂)/∂z),
+    so that the residual is, to first order, z_i − d(e_i, n_i) of the
+    inverted point, positive below the plane). Unlike that depth difference
+    of a point inverted from the noisy measurement — whose Jacobians move
+    with the noise that makes the residual, a bias that a mission's
+    thousands of returns add up (an error in variables) — the distance and
+    its Jacobians at the nearest point depend on the noise only through its
+    part along the curve, which is independent of the residual. The
+    Jacobians are exact at the nearest point (envelope theorem).
+
+    Returns ``(error (m,), H_sonar (m, 3), H_plane (m, 3), H_coeff (m, k), ok (m,))``;
+    rows where ``ok`` is False (not invertible, no ray to the plane) are zero.
+    """
+    m = len(returns)
     err = np.zeros(m)
     h_s = np.zeros((m, 3))
     h_p = np.zeros((m, 3))
     h_a = np.zeros((m, model.n_coefficients))
+    inv = _invert(returns, model, sonar, coefficients, jacobians=False)
+    ok = inv.ok.copy()
     if not ok.any():
         return err, h_s, h_p, h_a, ok
-    de, dn = inv.east[ok] - e0, inv.north[ok] - n0
-    err[ok] = inv.depth[ok] - (d0 + ge * de + gn * dn)
-    along = ge * inv.sin_az[ok] + gn * inv.cos_az[ok]  # slope along the beam
-    h_s[ok, 0] = -ge
-    h_s[ok, 1] = -gn
-    h_s[ok, 2] = inv.d_rz_d_zs[ok, 1] - along * inv.d_rz_d_zs[ok, 0]
-    h_p[ok] = np.stack([-np.ones(de.size), -de, -dn], axis=1)
+    ssp = model.nodes(coefficients)[0]
+    n_nodes = ssp.n_nodes
+    offset = returns.sonar_offset_m
+    dz_source = float(offset[:, 2].mean())
+    source = np.asarray(sonar, dtype=float) + np.array([0.0, 0.0, dz_source])
+    d0, ge, gn = (float(v) for v in plane)
+    e0, n0 = returns.origin_m
+    idx = np.flatnonzero(ok)
+    rng_m = inv.range_m[idx].copy()
+    # Below the deepest point the rays may reach: the plane under the fan, with room.
+    beam = np.stack([inv.sin_az[idx], inv.cos_az[idx]])
+    far = source[:2, None] + offset[idx, :2].T + rng_m * beam
+    plane_depth = d0 + ge * (far[0] - e0) + gn * (far[1] - n0)
+    floor = float(max(np.nanmax(inv.depth[idx]), np.nanmax(plane_depth), source[2])) + 50.0
+    ext = ssp.extended_to(floor + 1.0)
+    w = np.array([1.0 / returns.sigma_time_s, 1.0 / returns.sigma_elevation_rad])
+    meas = np.stack([returns.two_way_time_s[idx], returns.elevation_rad[idx]], axis=1)
+    along = ge * inv.sin_az[idx] + gn * inv.cos_az[idx]
+    for it in range(n_iter + 1):
+
+        up, pred, dzs, g_z, g_r, d_speed, east, north = _plane_rays(
+            returns, model, source, plane, coefficients, idx, rng_m, ext, floor, dz_source
+        )
+        good = (up >= 0) & np.all(np.isfinite(pred), axis=1)
+        tangent = w * (g_r + along[:, None] * g_z)  # whitened ∂(τ̂, θ̂)/∂R along the plane
+        diff = w * (meas - pred)
+        tt = np.einsum("qi,qi->q", tangent, tangent)
+        good &= np.isfinite(tt) & (tt > 0.0)
+        if it == n_iter:
+            break
+        step = np.where(good, np.einsum("qi,qi->q", tangent, diff) / np.where(good, tt, 1.0), 0.0)
+        rng_m = np.maximum(rng_m + step, 1e-3)
+    # The unit normal of the curve, oriented so that moving the point down is positive.
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    normal /= np.sqrt(np.where(good, tt, 1.0))[:, None]
+    down = np.einsum("qi,qi->q", normal, w * g_z)
+    normal = np.where((down < 0.0)[:, None], -normal, normal)
+    down = np.abs(down)
+    good &= np.isfinite(down) & (down > 0.0)
+    scale = 1.0 / np.where(good, down, 1.0) if scale_m is None else np.asarray(scale_m, float)[idx]
+    r_w = np.einsum("qi,qi->q", normal, diff)
+    # d r_w / d q = -n̂ · W ∂(τ̂, θ̂)/∂q at the nearest point.
+    n_gz = np.einsum("qi,qi->q", normal, w * g_z)  # per unit of target depth
+    d_target = np.zeros((idx.size, 3))  # ∂(plane depth at the point)/∂(d0, g_e, g_n)
+    d_target[:, 0] = 1.0
+    d_target[:, 1] = east - e0
+    d_target[:, 2] = north - n0
+    hs = np.zeros((idx.size, 3))
+    hs[:, 0] = -n_gz * ge
+    hs[:, 1] = -n_gz * gn
+    hs[:, 2] = -np.einsum("qi,qi->q", normal, w * dzs)
+    hp = -n_gz[:, None] * d_target
     if model.n_coefficients:
-        d_c = inv.d_rz_d_speed[ok, 1, :] - along[:, None] * inv.d_rz_d_speed[ok, 0, :]
-        h_a[ok] = d_c @ model.speed_jacobian()
+        d_c = d_speed
+        if d_c.shape[2] > n_nodes:
+            d_c = np.concatenate(
+                [d_c[:, :, : n_nodes - 1], d_c[:, :, n_nodes - 1 :].sum(axis=2, keepdims=True)],
+                axis=2,
+            )
+        ha = -np.einsum("qi,qin->qn", normal * w, d_c) @ model.speed_jacobian()
+    keep = idx[good]
+    ok = np.zeros(m, bool)
+    ok[keep] = True
+    f = scale[good]
+    err[keep] = f * r_w[good]
+    h_s[keep] = f[:, None] * hs[good]
+    h_p[keep] = f[:, None] * hp[good]
+    if model.n_coefficients:
+        h_a[keep] = f[:, None] * ha[good]
     return err, h_s, h_p, h_a, ok
 
 
@@ -262,11 +409,15 @@ def seabed_sigmas(
     *,
     roughness_m: float,
     representation: bool = False,
-) -> np.ndarray:
+    with_scale: bool = False,
+):
     """1σ of each residual at a linearization point (m); NaN where it cannot be inverted.
 
     σ² = roughness² + (∂e/∂τ σ_τ)² + (∂e/∂θ σ_θ)² + (∂e/∂φ σ_φ)², and with
-    ``representation`` the EOF basis' representation error J Σ_r Jᵀ.
+    ``representation`` the EOF basis' representation error J Σ_r Jᵀ. With
+    ``with_scale``, ``(σ, scale)``: the (τ, θ) part alone, the depth one σ
+    unit of the measurement is worth, which a factor's residual
+    (:func:`seabed_error`'s ``scale_m``) keeps fixed.
     """
     inv = _invert(returns, model, sonar, coefficients)
     ok = inv.ok
@@ -274,16 +425,21 @@ def seabed_sigmas(
     along = ge * inv.sin_az + gn * inv.cos_az
     across = ge * inv.cos_az - gn * inv.sin_az  # ∂(plane depth)/∂az per unit range
     d_meas = inv.d_rz_d_meas[:, 1, :] - along[:, None] * inv.d_rz_d_meas[:, 0, :]
+    var_meas = (d_meas[:, 0] * returns.sigma_time_s) ** 2 + (
+        d_meas[:, 1] * returns.sigma_elevation_rad
+    ) ** 2
     var = (
         roughness_m**2
-        + (d_meas[:, 0] * returns.sigma_time_s) ** 2
-        + (d_meas[:, 1] * returns.sigma_elevation_rad) ** 2
+        + var_meas
         + (np.nan_to_num(inv.range_m) * across * returns.sigma_bearing_rad) ** 2
     )
     if representation and model.basis is not None:
         d_c = inv.d_rz_d_speed[:, 1, :] - along[:, None] * inv.d_rz_d_speed[:, 0, :]
         var = var + np.einsum("qi,ij,qj->q", d_c, model.basis.residual_cov_m2s2, d_c)
-    return np.where(ok, np.sqrt(var), np.nan)
+    sigma = np.where(ok, np.sqrt(var), np.nan)
+    if with_scale:
+        return sigma, np.where(ok, np.sqrt(var_meas), np.nan)
+    return sigma
 
 
 def _huber_rows(u: np.ndarray, k: float | None):
@@ -310,16 +466,24 @@ def seabed_factor(
     epoch: int = 0,
     huber_k: float | None = 3.0,
     stats: FactorStats | None = None,
+    scale_m=None,
 ) -> gtsam.CustomFactor:
     """The seabed factor on X(k), S(patch) (and A(epoch) with EOFs).
 
     ``sigmas_m`` (m,) whiten the residuals (from :func:`seabed_sigmas` at
-    the initial guess; a noise model is fixed for a factor's life). Rows
-    with a non-finite σ are dropped. Each row has its own Huber kernel of
-    threshold ``huber_k`` σ (None: Gaussian).
+    the initial guess; a noise model is fixed for a factor's life), and
+    ``scale_m`` (m,), the depth a σ unit of the measurement is worth (its
+    ``with_scale`` part), fixes the residual's metres (None: the σ of the
+    measurement alone, sqrt(σ² − roughness²) is not known here, so the
+    scale at the first evaluation, then kept). Rows with a non-finite σ or
+    scale are dropped. Each row has its own Huber kernel of threshold
+    ``huber_k`` σ (None: Gaussian).
     """
     sig = np.asarray(sigmas_m, dtype=float)
     keep = np.isfinite(sig) & (sig > 0)
+    if scale_m is not None:
+        scale_m = np.asarray(scale_m, dtype=float)
+        keep &= np.isfinite(scale_m) & (scale_m > 0)
     if not keep.any():
         raise ValueError("seabed_factor: no return with a finite sigma")
     sub = returns.subset(keep)
@@ -332,8 +496,17 @@ def seabed_factor(
     noise = gtsam.noiseModel.Unit.Create(m)
     last = LastPoint()
 
+    scale = None if scale_m is None else scale_m[keep]
+    fixed = {}
+
     def evaluate(sonar, plane, coeff):
-        result = seabed_error(sub, model, sonar, plane, coeff)
+        if "scale" not in fixed:
+            fixed["scale"] = scale
+            if scale is None:
+                fixed["scale"] = seabed_sigmas(
+                    sub, model, sonar, plane, coeff, roughness_m=0.0, with_scale=True
+                )[1]
+        result = seabed_error(sub, model, sonar, plane, coeff, scale_m=fixed["scale"])
         if stats is not None:
             stats.evaluations += 1
             stats.inactive += int(not result[4].all())

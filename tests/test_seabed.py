@@ -17,6 +17,7 @@ from graphslam.factors.keys import A, S, X
 from graphslam.factors.seabed import (
     FanReturns,
     _huber_rows,
+    _invert,
     fit_plane,
     seabed_error,
     seabed_factor,
@@ -297,3 +298,43 @@ def test_seabed_factor_jacobians_with_sonar_offsets():
         **{str(X(1)): SONAR + [1.0, 2.0, -0.3], str(S(0)): PLANE, str(A(0)): COEFF - 0.2}
     )
     _check_jacobians(factor, values, [X(1), S(0), A(0)], delta=1e-4, rtol=1e-4, atol=1e-6)
+
+
+def test_residual_free_of_the_error_in_variables_bias():
+    """5,000 noisy returns (200 fans to 1.5 km) at the truth: the gradient of the fit in the
+    EOF coefficients, Σ H_aᵀ e / σ², is as large as the noise explains (its Mahalanobis size
+    a χ² with 3 dof: 1.4-5.9 over four noise seeds). The depth difference of the points
+    inverted from the noisy measurements, whose Jacobians move with the same noise, adds
+    up a bias instead (240-340 here): the pull that made the smoother's profile follow
+    the noise of thousands of returns."""
+    truth = MODEL.profile(COEFF)
+    ret = _fan(truth, ranges=(300.0, 600.0, 900.0, 1200.0, 1500.0))
+    _, scale = seabed_sigmas(ret, MODEL, SONAR, PLANE, COEFF, roughness_m=0.0, with_scale=True)
+    w = 1.0 / scale
+    rng = np.random.default_rng(7)
+    g = {"distance": np.zeros(3), "inverted": np.zeros(3)}
+    h = {"distance": np.zeros((3, 3)), "inverted": np.zeros((3, 3))}
+    for _ in range(200):
+        noisy = dataclasses.replace(
+            ret,
+            two_way_time_s=ret.two_way_time_s + rng.normal(0.0, ret.sigma_time_s, len(ret)),
+            elevation_rad=ret.elevation_rad + rng.normal(0.0, ret.sigma_elevation_rad, len(ret)),
+        )
+        err, _, _, h_a, ok = seabed_error(noisy, MODEL, SONAR, PLANE, COEFF, scale_m=scale)
+        # The inverted point's depth difference and its Jacobian (implicit function).
+        inv = _invert(noisy, MODEL, SONAR, COEFF)
+        de, dn = inv.east - ORIGIN[0], inv.north - ORIGIN[1]
+        plane_depth = PLANE[0] + PLANE[1] * de + PLANE[2] * dn
+        along = PLANE[1] * inv.sin_az + PLANE[2] * inv.cos_az
+        d_rz = inv.d_rz_d_speed
+        j_inv = (d_rz[:, 1, :] - along[:, None] * d_rz[:, 0, :]) @ MODEL.speed_jacobian()
+        for name, e, j, good in (
+            ("distance", err, h_a, ok),
+            ("inverted", inv.depth - plane_depth, j_inv, inv.ok),
+        ):
+            jw = j[good] * w[good, None]
+            g[name] += jw.T @ (e[good] * w[good])
+            h[name] += jw.T @ jw
+    size = {name: g[name] @ np.linalg.solve(h[name], g[name]) for name in g}
+    assert size["distance"] < 12.8  # χ²₃ at 99.5 %
+    assert size["inverted"] > 10.0 * 12.8

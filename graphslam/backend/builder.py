@@ -355,7 +355,7 @@ class GraphBuilder:
                     S(patch)
                 )
             ret = returns_of(rows[sel], origin)
-            sig = seabed_sigmas(
+            sig, scale = seabed_sigmas(
                 ret,
                 self.model_of(epoch),
                 sonar_guess,
@@ -363,13 +363,14 @@ class GraphBuilder:
                 coeff,
                 roughness_m=cfg.seabed.roughness_m,
                 representation=cfg.ssp.representation_error,
+                with_scale=True,
             )
-            if not np.isfinite(sig).any():
+            if not (np.isfinite(sig) & np.isfinite(scale) & (scale > 0)).any():
                 continue
             graph.add(
                 seabed_factor(
                     k, patch, ret, self.model_of(epoch), sig, epoch=epoch, huber_k=cfg.huber_k,
-                    stats=self.stats,
+                    stats=self.stats, scale_m=scale,
                 )
             )
 
