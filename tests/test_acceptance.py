@@ -83,9 +83,10 @@ def test_seed41_drift_and_position_within_2_sigma(seed41):
 
 # The shelf-break water changes along this 1.5 km track (the true c(55 m) moves by
 # 1.9 m/s in the 10 minutes): one profile for the whole log cannot follow it, and mode 1
-# ends 3.8 sigma off (batch, single epoch). SSP epochs of 100 pings (150 s) tied by the
-# default random walk do (200 pings: also within 2 sigma; 50: mode 1 at -1.96 sigma).
-SEED42_CONFIG = {"eof_epoch_pings": 100}
+# ends 4.5 sigma off (batch, single epoch). The default SSP epochs start where the
+# velocimeter says the water changed (epochs.water_change_mps, 0.5 m/s): three epochs
+# here, every mode within 2 sigma (with 100-ping epochs on top: also).
+SEED42_CONFIG = {}
 
 
 @pytest.fixture(scope="module")
@@ -100,12 +101,11 @@ def seed42():
 
 def test_seed42_eof_coefficients_converge_within_2_sigma_of_the_truths_projection(seed42):
     """The final epoch's coefficients against the least-squares projection of the true
-    profile at the last ping onto the basis (z = -1.1, +1.5, -0.1 measured). Earlier
-    epochs, against the truth averaged over their pings: mode 1 at +2.5 sigma in the
-    first 100 pings, then +0.8, -1.3, -1.1; modes 2 and 3 within 1.1 sigma throughout."""
+    profile at the last ping onto the basis (z = -1.54, +1.39, -0.45 measured; over 10
+    other seeds 7 have every mode within 2 sigma, docs/accuracy.md)."""
     log, est, basis = seed42
     assert log.meta["seed"] == 42
-    assert est.eof_coefficients.shape == (5, 3)
+    assert est.eof_coefficients.shape == (3, 3)  # three epochs of three modes
     truth = log.truth
     last = np.interp(basis.depth_m, truth.ssp_depth_m, truth.ssp_speed_mps[-1])
     target = basis.modes @ (last - basis.mean_mps)
@@ -115,7 +115,7 @@ def test_seed42_eof_coefficients_converge_within_2_sigma_of_the_truths_projectio
 
 
 def test_seed42_ssp_rms_over_the_insonified_column_below_1_mps(seed42):
-    """0.40 m/s measured (0.67 with a single epoch)."""
+    """0.43 m/s measured (0.73 with a single epoch)."""
     from graphslam.backend.metrics import metrics
 
     log, est, _ = seed42

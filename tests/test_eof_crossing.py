@@ -94,3 +94,53 @@ def test_smoothing_across_the_crossing(crossing_log):
     assert np.all(np.isfinite(est.ssp_sigma_mps))
     assert est.info["eof_group_of_epoch"] == ["R3-shelf-break", "R4-mid-shelf"]
     assert set(np.unique(est.ssp_epoch_of_ping)) == {0, 1}
+
+
+@pytest.fixture(scope="module")
+def still_water_log():
+    """seed-4.1 stretched to 4 min at constant depth (50 m)."""
+    from graphslam.scenarios.config import scenario_with_overrides
+
+    return scenario_with_overrides(
+        "seed-4.1-nav-correction", {"trajectory": {"duration_s": 240.0}}
+    ).simulate()
+
+
+def _epoch_starts_s(log, **epochs):
+    from graphslam.backend.config import EpochConfig
+
+    config = SmootherConfig(epochs=EpochConfig(**epochs))
+    builder = GraphBuilder(log.without_truth(), config)
+    ep = builder._epoch_of_ping
+    return log.pings.time_s[np.flatnonzero(np.diff(ep)) + 1]
+
+
+def test_a_new_epoch_where_the_velocimeter_says_the_water_changed(still_water_log):
+    """The velocimeter less the basis' mean at the array depth, averaged over 30 s: a step of
+    1 m/s at 100 s starts an epoch once the average has moved 0.5 m/s (half the window
+    past the step, 115 s); still water (the readings held at their mean, with the
+    sensor's 0.05 m/s noise), or a step of 0.3 m/s, none; an epoch is at least
+    min_epoch_s long."""
+    log = still_water_log
+    vel = log.velocimeter
+    rng = np.random.default_rng(4)
+    still = np.full(vel.time_s.size, vel.speed_mps.mean()) + rng.normal(0.0, 0.05, vel.time_s.size)
+
+    def stepped(size_mps, at_s=100.0):
+        speed = still + np.where(vel.time_s >= at_s, size_mps, 0.0)
+        return replace(log, velocimeter=replace(vel, speed_mps=speed))
+
+    assert _epoch_starts_s(stepped(0.0)).size == 0
+    # The simulated water itself changes by more than 0.5 m/s in these 4 minutes.
+    assert _epoch_starts_s(log).size >= 1
+
+    starts = _epoch_starts_s(stepped(1.0))
+    assert starts.size == 1
+    assert 112.0 <= starts[0] <= 118.0
+    assert _epoch_starts_s(stepped(0.3)).size == 0
+    assert _epoch_starts_s(stepped(-1.0)).size == 1
+    # A step at 20 s: the epoch waits for min_epoch_s (60 s).
+    early = _epoch_starts_s(stepped(1.0, at_s=20.0))
+    np.testing.assert_allclose(early, [log.pings.time_s[np.searchsorted(log.pings.time_s, 60.0)]])
+    # Off: no epoch from the water.
+    assert _epoch_starts_s(stepped(1.0), water_change_mps=None).size == 0

@@ -132,14 +132,9 @@ class EpochConfig:
     Parameters
     ----------
     every_pings : int or None
-        Start a new SSP epoch every this many pings, tied to the previous
-        one by a random walk [None: one epoch for the whole log]. Where the
-        water changes along the track one profile cannot follow it: on
-        seed-4.2-eof (the true c(55 m) moves 1.9 m/s in 10 min) a single
-        epoch leaves EOF mode 1 3.8σ off, 100-ping epochs bring every mode
-        within 2σ (``tests/test_acceptance.py``). Not the default: on the
-        seed-5.2 loop 100-ping epochs made the SSP worse on two of three
-        seeds (1.2 → 4.3 and 1.2 → 1.7 m/s; 4.3 → 3.5 on the third).
+        Also start a new SSP epoch every this many pings, tied to the
+        previous one by a random walk [None: only where ``water_change_mps``
+        or a crossing says].
     walk_sigma_mps : float
         1σ change of each coefficient from one epoch to the next (m/s per
         epoch) [0.5]. (The filters' process noise on the coefficients is a
@@ -152,17 +147,45 @@ class EpochConfig:
     crossing_sigma_mps : float
         1σ of each new-basis coefficient about the old profile carried over
         at a crossing (m/s) [2.0]; the new group's own prior applies too.
+    water_change_mps : float or None
+        Start a new epoch where the velocimeter says the water changed: its
+        reading less the EOF basis' mean profile at the array depth (so a
+        change of depth alone does not count), averaged over
+        ``water_window_s``, has moved by more than this (m/s) since the
+        epoch began (one window into it), and the epoch is at least
+        ``min_epoch_s`` long [0.5; None: never]. The velocimeter's own noise
+        (about 0.05 m/s) averages to well under it. Where the water changes
+        along the track one profile cannot follow it: on seed-4.2-eof (the
+        true c(55 m) moves 2 m/s in 10 min) one epoch leaves EOF mode 1 4.5σ
+        off, these epochs (3) bring every mode within 2σ
+        (``tests/test_acceptance.py``), and over 10 other seeds the SSP RMS
+        1.15 → 0.74 m/s; seed-5.2-revisit, 4 seeds: 7-8 epochs, SSP 1.55 →
+        1.23 m/s (docs/accuracy.md); seed-4.1 and sab-transit-segment: one
+        epoch (0.3 m/s).
+    water_window_s : float
+        Averaging window of the velocimeter for ``water_change_mps`` (s) [30].
+    min_epoch_s : float
+        Shortest epoch that ``water_change_mps`` starts (s) [60].
     """
 
     every_pings: int | None = None
     walk_sigma_mps: float = 0.5
     crossing: bool = True
     crossing_sigma_mps: float = 2.0
+    water_change_mps: float | None = 0.5
+    water_window_s: float = 30.0
+    min_epoch_s: float = 60.0
 
     def __post_init__(self) -> None:
         check_config(
             self,
-            positive=("walk_sigma_mps", "crossing_sigma_mps"),
+            positive=(
+                "walk_sigma_mps",
+                "crossing_sigma_mps",
+                "water_change_mps",
+                "water_window_s",
+                "min_epoch_s",
+            ),
             integer_min={"every_pings": 1},
         )
         check_flags(self, "crossing")
