@@ -123,6 +123,31 @@ class _Inversion:
     cos_az: np.ndarray
 
 
+def _bottom_rays(returns: FanReturns, idx, ext, floor, source_depth_m, targets):
+    """Forward eigenrays of returns ``idx`` to ``targets`` (q, 3: east, north from the source,
+    depth), continued from each measured launch angle on the branch a bottom return takes
+    (down and direct; launched up, one turn): no eigenray search where the target is on
+    (or near) the measured ray; the full search only where that ray does not reach it.
+    Returns what :func:`~graphslam.acoustics.measurement.fls_many` does."""
+    q = idx.size
+    launched_up = (returns.elevation_rad[idx] > 0.0).astype(np.int64)
+    return fls_many(
+        ext.depth_m[None, :],
+        ext.speed_mps[None, :],
+        np.array([ext.n_nodes]),
+        np.zeros(q, dtype=np.int64),
+        np.broadcast_to(np.array([0.0, 0.0, float(source_depth_m)]), (q, 3)),
+        returns.heading_rad,
+        targets,
+        floor,
+        returns.elevation_rad[idx],
+        returns.two_way_time_s[idx],
+        returns.sigma_time_s,
+        returns.sigma_elevation_rad,
+        track=(launched_up, launched_up, np.abs(returns.elevation_rad[idx])),
+    )
+
+
 def _invert(
     returns: FanReturns, model: SspModel, sonar, coefficients, *, jacobians: bool = True
 ) -> _Inversion:
@@ -179,26 +204,10 @@ def _invert(
     idx = np.flatnonzero(ok)
     floor = float(max(z[idx].max(), sonar[2]))
     ext = ssp.extended_to(floor + 1.0)
-    # The forward eigenray of each inverted point, continued from the measured launch
-    # angle on the branch a bottom return takes (down and direct; launched up, one turn):
-    # Newton starts on the root, so no eigenray search; the full search (nearest the
-    # measurement) only where that ray does not reach the point.
-    q = idx.size
-    launched_up = (returns.elevation_rad[idx] > 0.0).astype(np.int64)
-    up, _, meas, d_sonar, d_contact, d_speed = fls_many(
-        ext.depth_m[None, :],
-        ext.speed_mps[None, :],
-        np.array([ext.n_nodes]),
-        np.zeros(q, dtype=np.int64),
-        np.broadcast_to(np.array([0.0, 0.0, float(sonar[2])]), (q, 3)),
-        returns.heading_rad,
-        np.stack([r[idx] * sa[idx], r[idx] * ca[idx], z[idx]], axis=1),
-        floor,
-        returns.elevation_rad[idx],
-        returns.two_way_time_s[idx],
-        returns.sigma_time_s,
-        returns.sigma_elevation_rad,
-        track=(launched_up, launched_up, np.abs(returns.elevation_rad[idx])),
+    # The forward eigenray of each inverted point (Newton starts on the root).
+    points = np.stack([r[idx] * sa[idx], r[idx] * ca[idx], z[idx]], axis=1)
+    up, _, meas, d_sonar, d_contact, d_speed = _bottom_rays(
+        returns, idx, ext, floor, sonar[2], points
     )
     # The forward eigenray must close on the measurement (same ray as the inversion).
     with np.errstate(invalid="ignore"):
@@ -266,23 +275,10 @@ def _plane_rays(returns, model, sonar, plane, coefficients, idx, rng_m, ext, flo
     # The ray from the ping's mean source depth; a return's own vertical offset moves
     # its target the other way (as in the inversion).
     target = depth - (offset[:, 2] - dz_source)
-    q = idx.size
-    launched_up = (returns.elevation_rad[idx] > 0.0).astype(np.int64)
-    up, _, meas, d_sonar, d_contact, d_speed = fls_many(
-        ext.depth_m[None, :],
-        ext.speed_mps[None, :],
-        np.array([ext.n_nodes]),
-        np.zeros(q, dtype=np.int64),
-        np.broadcast_to(np.array([0.0, 0.0, float(sonar[2])]), (q, 3)),
-        returns.heading_rad,
+    up, _, meas, d_sonar, d_contact, d_speed = _bottom_rays(
+        returns, idx, ext, floor, sonar[2],
         np.stack([rng_m * sa, rng_m * ca, np.minimum(target, floor)], axis=1),
-        floor,
-        returns.elevation_rad[idx],
-        returns.two_way_time_s[idx],
-        returns.sigma_time_s,
-        returns.sigma_elevation_rad,
-        track=(launched_up, launched_up, np.abs(returns.elevation_rad[idx])),
-    )
+    )  # fmt: skip
     g_z = d_contact[:, :2, 2]
     g_r = np.einsum("qij,qj->qi", d_contact[:, :2, :2], np.stack([sa, ca], axis=1))
     return up, meas[:, :2], d_sonar[:, :2, 2], g_z, g_r, d_speed[:, :2, :], east, north
