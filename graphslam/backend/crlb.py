@@ -307,6 +307,15 @@ def truth_values(builder: GraphBuilder, log: MissionLog, values: gtsam.Values, t
 # ---------------------------------------------------------------------------
 
 
+def _term_at(term, values: gtsam.Values):
+    """An acoustic term evaluated at ``values``: ``(keys, error, [H per key], ok)``."""
+    keys = list(term.keys)
+    sonar, contact = values.atVector(keys[0]), values.atVector(keys[1])
+    coeff = values.atVector(keys[2]) if len(keys) == 3 else None
+    err, hs, hc, ha, ok = term.evaluation(sonar, contact, coeff)
+    return keys, err, [hs, hc] + ([ha] if coeff is not None else []), ok
+
+
 def information_graph(
     rest: gtsam.NonlinearFactorGraph, terms, truth: gtsam.Values, acoustic_sqrt_information=None
 ):
@@ -321,10 +330,7 @@ def information_graph(
     inactive = 0
     unit = gtsam.noiseModel.Unit.Create(3)
     for term in terms:
-        keys = list(term.keys)
-        sonar, contact = truth.atVector(keys[0]), truth.atVector(keys[1])
-        coeff = truth.atVector(keys[2]) if len(keys) == 3 else None
-        _, hs, hc, ha, ok = term.evaluation(sonar, contact, coeff)
+        keys, _, blocks, ok = _term_at(term, truth)
         if not ok:
             inactive += 1
             continue
@@ -333,7 +339,6 @@ def information_graph(
             if acoustic_sqrt_information is None
             else (acoustic_sqrt_information(term))
         )
-        blocks = [hs, hc] + ([ha] if coeff is not None else [])
         args = []
         for key, h in zip(keys, blocks, strict=True):
             args.extend([key, root @ np.asarray(h, dtype=float)])
@@ -661,10 +666,14 @@ def truth_pull(log_with_truth: MissionLog, config: SmootherConfig | None = None)
     rows: dict[str, list] = {}
 
     def add(group, keys, blocks, rhs):
-        mat = np.zeros((rhs.size, n))
-        for key, block in zip(keys, blocks, strict=True):
-            mat[:, offset[key] : offset[key] + block.shape[1]] = block
-        rows.setdefault(group, []).append((sparse.csr_matrix(mat), np.asarray(rhs, float)))
+        m = np.asarray(rhs).size
+        pairs = zip(keys, blocks, strict=True)
+        cols = np.concatenate([offset[k] + np.arange(b.shape[1]) for k, b in pairs])
+        vals = np.concatenate([np.asarray(b, float) for b in blocks], axis=1)
+        mat = sparse.csr_matrix(
+            (vals.ravel(), (np.repeat(np.arange(m), cols.size), np.tile(cols, m))), shape=(m, n)
+        )
+        rows.setdefault(group, []).append((mat, np.asarray(rhs, float)))
 
     for i in range(rest.size()):
         factor = rest.at(i)
@@ -681,14 +690,10 @@ def truth_pull(log_with_truth: MissionLog, config: SmootherConfig | None = None)
             col += dim
         add(_group_name(factor), list(lin.keys()), blocks, rhs)
     for term in terms:
-        keys = list(term.keys)
-        sonar, contact = truth.atVector(keys[0]), truth.atVector(keys[1])
-        coeff = truth.atVector(keys[2]) if len(keys) == 3 else None
-        err, hs, hc, ha, ok = term.evaluation(sonar, contact, coeff)
+        keys, err, jacs, ok = _term_at(term, truth)
         if not ok:
             continue
         root = term.sqrt_information
-        jacs = [hs, hc] + ([ha] if coeff is not None else [])
         blocks = [root @ np.asarray(h, float) for h in jacs]
         add("acoustic", keys, blocks, -root @ np.asarray(err, float))
     hessian = sparse.csc_matrix((n, n))
@@ -741,7 +746,11 @@ def truth_pull(log_with_truth: MissionLog, config: SmootherConfig | None = None)
         if basis is not None and e in eof_slices
     ]
     every_var = np.concatenate(ssp_var) if ssp_var else np.zeros(0)
-    z_var = [solve(np.eye(n)[:, i])[i] for i in z_index]
+    z_var = []
+    for i in z_index:
+        unit = np.zeros(n)
+        unit[i] = 1.0
+        z_var.append(solve(unit)[i])
     bound = {
         "ssp_rms_mps": float(np.sqrt(np.mean(every_var))) if every_var.size else float("nan"),
         "contact_depth_rmse_m": float(np.sqrt(np.mean(z_var))) if js else float("nan"),
