@@ -1,11 +1,16 @@
 """Monte-Carlo RMSE of every method beside the posterior Cramér–Rao bound, per quantity.
 
 For each seed the scenario is simulated once; the posterior CRB of the
-batch smoother's graph at the truth is computed twice
+batch smoother's graph at the truth is computed
 (:func:`graphslam.backend.crlb.posterior_crb`): with the noise the
 smoother's factors assume ("model") and with the noise the simulator draws
 ("true"; how each source is treated is printed under the table and is
-:data:`~graphslam.backend.crlb.TRUE_NOISE_NOTES`); then every method named
+:data:`~graphslam.backend.crlb.TRUE_NOISE_NOTES`), the seabed roughness
+there white; and twice more with the roughness the correlated random
+surface it is ("true, correlated seabed": the world's own plane waves,
+conditioned at its anchors as the simulator does; "…, no anchor": the
+same surface stationary), from the world the scenario draws for the seed
+(``Scenario.world_for``); then every method named
 by ``--methods`` (registry names of :data:`graphslam.baselines.contract.METHODS`)
 runs on the log with its defaults (the baselines with the smoother's shared
 settings, :func:`~graphslam.baselines.contract.estimator_for`) and is scored by
@@ -53,6 +58,18 @@ from graphslam.backend.screening import screen
 from graphslam.baselines.contract import METHODS, estimator_for
 from graphslam.scenarios.config import load_scenario, scenario_with_overrides
 
+#: The bounds computed per seed (posterior_crb's noise names), their labels, and those a
+#: method's RMSE is also given as a ratio of.
+BOUNDS = ("model", "true", "true_correlated", "true_correlated_unanchored")
+BOUND_LABELS = {
+    "model": "model",
+    "true": "true",
+    "true_correlated": "true, correlated seabed",
+    "true_correlated_unanchored": "true, correlated seabed, no anchor",
+}
+RATIO_BOUNDS = ("model", "true", "true_correlated")
+RATIO_LABELS = {"model": "model", "true": "true", "true_correlated": "true corr."}
+
 # (metric name, printed label, unit)
 QUANTITIES = (
     ("position_rmse_m", "position RMS over pings", "m"),
@@ -79,7 +96,8 @@ def one_seed(
     log = preset.simulate(seed=seed)
     config = SmootherConfig().with_options(**options)
     t0 = time.perf_counter()
-    crb = posterior_crb(log, config)
+    world = preset.world_for(seed)  # the log's truth has no roughness field
+    crb = posterior_crb(log, config, noise=BOUNDS, world=world)
     out = {
         "seed": seed,
         "n_pings": len(log.pings),
@@ -117,25 +135,19 @@ def _mean_square(values) -> float:
 def summarize(runs: list[dict], methods: list[str]) -> dict:
     """Per quantity: √CRB of each bound, and each method's RMSE and ratios, over the seeds."""
     out = {}
+    bounds = [b for b in BOUNDS if all(b in r["crb"] for r in runs)]
     for q, _, _ in QUANTITIES:
         row = {
-            f"sqrt_crb_{b}": math.sqrt(_mean_square(r["crb"][b][q] for r in runs))
-            for b in ("model", "true")
+            f"sqrt_crb_{b}": math.sqrt(_mean_square(r["crb"][b][q] for r in runs)) for b in bounds
         }
         for name in methods:
-            pairs = [
-                (r["methods"][name][q], r["crb"]["model"][q], r["crb"]["true"][q]) for r in runs
-            ]
+            pairs = [(r["methods"][name][q], *(r["crb"][b][q] for b in bounds)) for r in runs]
             pairs = [p for p in pairs if all(x is not None and math.isfinite(x) for x in p)]
             rmse = math.sqrt(_mean_square(p[0] for p in pairs)) if pairs else math.nan
-            model = math.sqrt(_mean_square(p[1] for p in pairs)) if pairs else math.nan
-            true = math.sqrt(_mean_square(p[2] for p in pairs)) if pairs else math.nan
-            row[name] = {
-                "rmse": rmse,
-                "ratio_model": rmse / model if model > 0 else math.nan,
-                "ratio_true": rmse / true if true > 0 else math.nan,
-                "n_seeds": len(pairs),
-            }
+            row[name] = {"rmse": rmse, "n_seeds": len(pairs)}
+            for i, b in enumerate(bounds):
+                sq = math.sqrt(_mean_square(p[i + 1] for p in pairs)) if pairs else math.nan
+                row[name][f"ratio_{b}"] = rmse / sq if sq > 0 else math.nan
         out[q] = row
     return out
 
@@ -177,17 +189,20 @@ def pull_table(runs: list[dict]) -> str:
 
 
 def table(summary: dict, methods: list[str]) -> str:
-    """A Markdown table: quantity × (√CRB model, √CRB true, each method's RMSE and ratios)."""
-    heads = ["quantity", "√CRB model", "√CRB true"]
+    """A Markdown table: quantity × (√CRB of each bound, each method's RMSE and ratios)."""
+    first = summary[QUANTITIES[0][0]]
+    bounds = [b for b in BOUNDS if f"sqrt_crb_{b}" in first]
+    ratios = [b for b in RATIO_BOUNDS if b in bounds]
+    heads = ["quantity"] + [f"√CRB {BOUND_LABELS[b]}" for b in bounds]
     for name in methods:
-        heads += [f"{name} RMSE", "×model", "×true"]
+        heads += [f"{name} RMSE"] + [f"×{RATIO_LABELS[b]}" for b in ratios]
     lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     for q, label, unit in QUANTITIES:
         row = summary[q]
-        cells = [f"{label} ({unit})", _f(row["sqrt_crb_model"]), _f(row["sqrt_crb_true"])]
+        cells = [f"{label} ({unit})"] + [_f(row[f"sqrt_crb_{b}"]) for b in bounds]
         for name in methods:
             m = row[name]
-            cells += [_f(m["rmse"]), _f(m["ratio_model"], ".2f"), _f(m["ratio_true"], ".2f")]
+            cells += [_f(m["rmse"])] + [_f(m[f"ratio_{b}"], ".2f") for b in ratios]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -260,13 +275,15 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
     rough = [r["crb_info"]["seabed_roughness_m"] for r in runs]
+    misfit = [r["crb_info"].get("seabed_smooth_misfit_m", math.nan) for r in runs]
     floor = [r["crb_info"]["ssp_representation_rms_mps"] for r in runs]
     print(f"{args.scenario}, {len(seeds)} seeds, commit {report['commit']}")
     print(table(summary, args.methods))
     print(
         f"true-noise seabed roughness (RMS about the patch planes) {np.mean(rough):.2f} m "
         f"(seeds {min(rough):.2f}-{max(rough):.2f}); EOF representation residual of the true "
-        f"profile over the column {np.mean(floor):.2f} m/s (in both SSP bounds)"
+        f"profile over the column {np.mean(floor):.2f} m/s (in every SSP bound); correlated "
+        f"seabed: white part (the smooth seabed's misfit about the planes) {np.mean(misfit):.2f} m"
     )
     for key, note in TRUE_NOISE_NOTES.items():
         print(f"- {key}: {note}")

@@ -180,11 +180,17 @@ class Scenario:
                 raise ValueError(f"{self.source}: [sensors.{name}] {exc}") from exc
         return out
 
+    def world_for(self, seed: int | None = None) -> World:
+        """The world :meth:`simulate` draws for ``seed`` (the same draw, rebuilt)."""
+        seed = self.default_seed if seed is None else int(seed)
+        world_ss, _ = np.random.SeedSequence(seed).spawn(2)
+        return self.build_world(np.random.default_rng(world_ss))
+
     def simulate(self, seed: int | None = None) -> MissionLog:
         """Build world, trajectory and sensors and simulate; same seed, same log."""
         seed = self.default_seed if seed is None else int(seed)
-        world_ss, sensor_ss = np.random.SeedSequence(seed).spawn(2)
-        world = self.build_world(np.random.default_rng(world_ss))
+        _, sensor_ss = np.random.SeedSequence(seed).spawn(2)
+        world = self.world_for(seed)
         track = self.build_trajectory(world)
         models = self.build_sensors()
         return simulate_mission(

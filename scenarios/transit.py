@@ -773,6 +773,10 @@ class SabTransitWorld(World):
         )
         return _conditioned(self.roughness, self._anchors(), self.roughness_weights, east, north)
 
+    def roughness_anchors_m(self) -> np.ndarray:
+        """The points (east, north; m), shape (n, 2), where the roughness is made to vanish."""
+        return self._anchors()
+
     def _anchors(self) -> np.ndarray:
         return np.array(
             [(-a * NAUTICAL_MILE_M, c) for a, c in self.config.roughness_anchors], dtype=float

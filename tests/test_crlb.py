@@ -13,12 +13,23 @@ from __future__ import annotations
 
 import dataclasses
 
+import gtsam
 import numpy as np
 import pytest
+from scipy import sparse
 
+from graphslam.backend import crlb
 from graphslam.backend.config import SmootherConfig
-from graphslam.backend.crlb import PULL_QUANTITIES, TrueNoise, posterior_crb, truth_pull
+from graphslam.backend.crlb import (
+    PULL_QUANTITIES,
+    SeabedField,
+    TrueNoise,
+    posterior_crb,
+    truth_pull,
+)
 from graphslam.backend.graph import FIX_RESET_SIGMA_MPS, smooth_batch
+from graphslam.backend.screening import screen
+from graphslam.factors.keys import S
 from graphslam.missionlog.pings import SensorFigures, displacement_sigmas
 from graphslam.scenarios.config import scenario_with_overrides
 
@@ -199,3 +210,137 @@ def test_a_biased_sensor_is_the_group_that_pulls(contact_log, contact_pull):
     )
     with pytest.raises(ValueError, match="no truth"):
         truth_pull(contact_log.without_truth())
+
+
+# ---------------------------------------------------------------------------
+# the seabed roughness as a correlated surface (SeabedField, "true_correlated")
+# ---------------------------------------------------------------------------
+
+SHORT = {"trajectory": {"duration_s": 15.0}}
+
+
+@pytest.fixture(scope="module")
+def contact_world():
+    """The world that made contact_log (seed-4.1's default seed)."""
+    return scenario_with_overrides("seed-4.1-nav-correction", SHORT).world_for()
+
+
+@pytest.fixture(scope="module")
+def correlated_bounds(contact_log, contact_world):
+    return posterior_crb(
+        contact_log,
+        GAUSSIAN,
+        noise=("true", "true_correlated", "true_correlated_unanchored"),
+        world=contact_world,
+    )
+
+
+def _system(log, white_m: float):
+    """The correlated bound's whitened system of a log (its seabed white σ ``white_m``)."""
+    log = screen(log)[0]
+    builder, rest, values, terms = crlb._build(log, crlb._true_config(GAUSSIAN, white_m))
+    truth = crlb.truth_values(builder, log, values, terms)[0]
+    sigma_heading = builder.figures.sigma_heading_rad
+
+    def root(term):
+        a = term.evaluation.arrival
+        sig = [a.sigma_time_s, a.sigma_elevation_rad, np.hypot(a.sigma_bearing_rad, sigma_heading)]
+        return np.diag(1.0 / np.array(sig))
+
+    return crlb.whitened_system(rest, terms, truth, builder, root), truth
+
+
+def test_the_field_is_the_worlds_roughness(contact_log, contact_world, correlated_bounds):
+    info = correlated_bounds.info
+    # The true seabed of every fan cell is the smooth seabed plus basis(x) η of the world's
+    # own phases, conditioned at its anchor: the field is the simulator's.
+    assert info["seabed_field_mismatch_m"] < 1e-9
+    assert info["n_seabed_nuisance"] == 2 * contact_world.roughness.amplitude.size
+    # Its covariance is the WaveField's, less the conditioning at the anchor (seed-4.1's
+    # contact is the anchor: no roughness there, its full variance a few km away).
+    field_ = SeabedField.from_world(contact_world)
+    free = SeabedField.from_world(contact_world, anchors=False)
+    e = np.array([0.0, 500.0, -1200.0]) + contact_world.roughness_anchors_m()[0, 0]
+    n = np.array([0.0, 300.0, 40.0])
+    np.testing.assert_allclose(
+        free.covariance(e, n),
+        contact_world.roughness.covariance(e[:, None] - e, n[:, None] - n),
+        rtol=1e-10, atol=1e-10,
+    )  # fmt: skip
+    cond = field_.covariance(e, n)
+    assert cond[0, 0] < 1e-12
+    np.testing.assert_allclose(contact_world.roughness.rms, 2.0, rtol=1e-12)  # 2 m RMS
+    assert np.all(np.diag(cond)[1:] <= np.diag(free.covariance(e, n))[1:] + 1e-12)
+
+
+def test_without_roughness_the_correlated_bound_is_the_white_one(contact_log, contact_world):
+    """A world of zero roughness: the correlated bound (its own sparse solver, every factor's
+    rows assembled by whitened_system) is GTSAM's white bound with the same white σ."""
+    smooth = {"trajectory": {"duration_s": 15.0}, "world": {"roughness_rms_m": 0.0}}
+    scenario = scenario_with_overrides("seed-4.1-nav-correction", smooth)
+    log, world = scenario.simulate(), scenario.world_for()
+    assert world.roughness.amplitude.size == 0
+    result = posterior_crb(log, GAUSSIAN, noise=("true", "true_correlated"), world=world)
+    # The white σ of both: the smooth seabed's misfit about the patch plane.
+    np.testing.assert_allclose(
+        result.info["seabed_smooth_misfit_m"], result.info["seabed_roughness_m"], rtol=1e-12
+    )
+    white, corr = result.bounds["true"], result.bounds["true_correlated"]
+    np.testing.assert_allclose(corr.position_cov_m2, white.position_cov_m2, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(corr.contact_cov_m2, white.contact_cov_m2, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(corr.eof_cov[0], white.eof_cov[0], rtol=1e-6, atol=1e-9)
+    for q, v in white.sqrt_crb.items():
+        np.testing.assert_allclose(corr.sqrt_crb[q], v, rtol=1e-6, err_msg=q)
+
+
+def test_nuisance_and_full_covariance_formulas_agree(contact_log, contact_world):
+    system, truth = _system(contact_log, 0.2)
+    assert system.seabed_rows.size > 100
+    field_ = SeabedField.from_world(contact_world)
+    nuisance = crlb.correlated_marginals(system, field_)
+    full = crlb.correlated_marginals(system, field_, full_covariance=True)
+    keys = [k for k in truth.keys() if chr(gtsam.Symbol(k).chr()) in "xla"]
+    for key in keys:
+        np.testing.assert_allclose(nuisance(key), full(key), rtol=1e-6, atol=1e-9)
+
+
+def test_a_constant_seabed_offset_is_a_looser_plane_prior(contact_log):
+    """One wave of wavenumber zero is a common offset of the whole seabed, variance v: with one
+    patch it adds to the plane's depth, so the bound is the white one with the plane's depth
+    prior loosened from 100 m to sqrt(100² + v) (factors/linear.seabed_prior)."""
+    system, truth = _system(contact_log, 0.2)
+    v = 150.0**2
+    offset = crlb.SeabedField(kx=[0.0], ky=[0.0], variance=[v])
+    corr = crlb.correlated_marginals(system, offset)
+    jac = system.jacobian.toarray()
+    col = system.offset[S(0)]
+    only = (jac[:, col] != 0.0) & (np.count_nonzero(jac, axis=1) == 1)
+    prior_rows = np.flatnonzero(only)
+    assert prior_rows.size == 1  # the plane prior's depth row, whitened by its 100 m
+    np.testing.assert_allclose(jac[prior_rows[0], col], 1.0 / 100.0, rtol=1e-12)
+    jac[prior_rows[0], col] = 1.0 / np.sqrt(100.0**2 + v)
+    looser = dataclasses.replace(system, jacobian=sparse.csr_matrix(jac))
+    white = crlb.correlated_marginals(looser, crlb.SeabedField(kx=[], ky=[], variance=[]))
+    for key in truth.keys():
+        if chr(gtsam.Symbol(key).chr()) in "xlab":
+            np.testing.assert_allclose(corr(key), white(key), rtol=1e-6, atol=1e-9)
+    assert not np.allclose(  # and it is not the white bound of the 100 m prior
+        corr(S(0)), crlb.correlated_marginals(system, crlb.SeabedField(kx=[], ky=[],
+                                                                       variance=[]))(S(0))
+    )  # fmt: skip
+
+
+def test_correlated_roughness_loosens_what_the_seabed_informs(contact_log, correlated_bounds):
+    white = correlated_bounds.bounds["true"].sqrt_crb
+    for name in ("true_correlated", "true_correlated_unanchored"):
+        corr = correlated_bounds.bounds[name].sqrt_crb
+        for q in ("contact_depth_rmse_m", "ssp_rms_mps"):
+            assert corr[q] > white[q], (name, q, corr[q], white[q])
+        # The horizontal track is the fix and the INS in every bound.
+        np.testing.assert_allclose(
+            corr["position_final_horizontal_error_m"],
+            white["position_final_horizontal_error_m"],
+            rtol=0.02,
+        )
+    with pytest.raises(ValueError, match="needs the world"):
+        posterior_crb(contact_log, noise=("true_correlated",))

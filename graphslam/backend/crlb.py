@@ -20,7 +20,16 @@ Two noise choices for the same graph:
   seabed roughness, representation error, on-seabed σ, …);
 - ``"true"``: the noise the simulator draws, where that can be written as a
   factor's noise (:data:`TRUE_NOISE_NOTES` says, factor by factor, what is
-  replaced and what stays the model's).
+  replaced and what stays the model's), the seabed's roughness counted as
+  white noise per return;
+- ``"true_correlated"``: the same with the roughness as the simulator makes
+  it, a fixed random surface correlated over hundreds of metres that
+  consecutive fans see again (:class:`SeabedField`: the world's own plane
+  waves, their coefficients nuisance variables with the field's Gaussian
+  prior, conditioned at the world's anchors, marginalized;
+  :func:`whitened_system`, :func:`correlated_marginals`), and
+  ``"true_correlated_unanchored"`` without the anchors. These need the world
+  that made the log (``world=``), which the log's truth does not carry.
 
 Robust kernels are left out of both (``huber_k=None``): the bound is that of
 the Gaussian noise models, not of a data-dependent reweighting. The module
@@ -47,6 +56,9 @@ from graphslam.missionlog.records import MissionLog
 
 log_ = logging.getLogger(__name__)
 
+#: The bounds that treat the seabed roughness as a correlated surface (:class:`SeabedField`).
+CORRELATED_BOUNDS = ("true_correlated", "true_correlated_unanchored")
+
 #: Smallest seabed roughness (m) the true-noise graph takes (the factor needs σ > 0).
 MIN_ROUGHNESS_M = 1e-3
 
@@ -67,6 +79,15 @@ TRUE_NOISE_NOTES: Mapping[str, str] = {
     "(seabed_roughness_m) as white noise per return and on the contacts' on-seabed factor "
     "- its correlation is ignored, which makes the bound optimistic where the seabed "
     "informs (SSP, contact depth)",
+    "seabed_correlated": "seabed roughness as what it is ('true_correlated'): a Gaussian random "
+    "surface with the simulator's covariance C(h) = sum a_k^2/2 cos(k.h) over the world's own "
+    "plane waves, conditioned to vanish at its anchors as the simulator's field is (nuisance "
+    "coefficients of cos/sin of each wave, marginalized), entering every bottom return and "
+    "every on-seabed factor through its Jacobian by the seabed depth at its point; white "
+    "there only the smooth seabed's misfit about the patch planes (seabed_smooth_misfit_m). "
+    "'true_correlated_unanchored': the same without the anchors' conditioning (a stationary "
+    "field). The Gaussian has the field's covariance; the simulator's own coefficients have "
+    "fixed magnitudes a_k with random phases",
     "priors": "priors with no simulator counterpart stay the model's in both: first-ping "
     "bias, EOF prior (historical spread) and epoch random walk or crossing, weak contact "
     "and seabed-plane priors",
@@ -97,13 +118,103 @@ class TrueNoise:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
+class SeabedField:
+    """The simulator's seabed roughness as a Gaussian random surface: f(x) = g(x)ᵀ η, η ~ N(0, I).
+
+    The world's roughness is a sum of K frozen plane waves a_k cos(k_k·x + φ_k)
+    (:class:`~graphslam.scenarios.transit.WaveField`) conditioned to vanish at
+    anchor points. Written f(x) = b(x)ᵀ θ with b(x) = (cos k_k·x, sin k_k·x)
+    (2K) and θ = (a_k cos φ_k, −a_k sin φ_k), random phases give θ the
+    covariance P = diag(a_k²/2) (twice), whose Gaussian has the field's
+    covariance C(h) = Σ a_k²/2 cos(k_k·h). The simulator's conditioning,
+    f(x) − C(x − a) C_aa⁺ f(a), is linear in θ: f(x) = b(x)ᵀ T θ with
+    T = I − P B_a (B_aᵀ P B_a)⁺ B_aᵀ, so that with η = P^(-1/2) θ,
+    g(x)ᵀ = b(x)ᵀ T P^(1/2) and Cov f = g gᵀ, the conditioned covariance.
+
+    Attributes
+    ----------
+    kx, ky : ndarray, shape (K,)
+        Wavenumbers east and north (rad/m).
+    variance : ndarray, shape (K,)
+        a_k²/2 (m²).
+    anchors_m : ndarray, shape (n, 2)
+        Points (east, north) where the field is conditioned to vanish (none: stationary).
+    """
+
+    kx: np.ndarray
+    ky: np.ndarray
+    variance: np.ndarray
+    anchors_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    def __post_init__(self) -> None:
+        for name in ("kx", "ky", "variance"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), float).reshape(-1))
+        anchors = np.asarray(self.anchors_m, float).reshape(-1, 2)
+        object.__setattr__(self, "anchors_m", anchors)
+        if not (self.kx.size == self.ky.size == self.variance.size):
+            raise ValueError("SeabedField: kx, ky and variance differ in size")
+        if np.any(self.variance < 0.0) or not np.all(np.isfinite(self.variance)):
+            raise ValueError("SeabedField: variance must be finite and >= 0")
+        root = np.sqrt(np.concatenate([self.variance, self.variance]))
+        transform = np.diag(root)
+        if anchors.shape[0] and self.variance.size:
+            b_a = self._waves(anchors[:, 0], anchors[:, 1]).T  # (2K, n)
+            p = root**2
+            pb = p[:, None] * b_a
+            # The simulator's own cut-off (transit._conditioning_weights' lstsq, rcond 1e-10).
+            gain = pb @ np.linalg.pinv(b_a.T @ pb, rcond=1e-10)
+            transform = (np.eye(root.size) - gain @ b_a.T) * root[None, :]
+        object.__setattr__(self, "_transform", transform)
+
+    @classmethod
+    def from_world(cls, world, *, anchors: bool = True) -> SeabedField:
+        """The field of a simulated world (:class:`~graphslam.scenarios.transit.SabTransitWorld`
+        or any world with a ``roughness`` WaveField and ``roughness_anchors_m()``); a world
+        without roughness gives the zero field."""
+        wave = getattr(world, "roughness", None)
+        if wave is None:
+            return cls(kx=np.zeros(0), ky=np.zeros(0), variance=np.zeros(0))
+        points = world.roughness_anchors_m() if anchors else np.zeros((0, 2))
+        return cls(kx=wave.kx, ky=wave.ky, variance=0.5 * np.asarray(wave.amplitude) ** 2,
+                   anchors_m=points)  # fmt: skip
+
+    @property
+    def n_nuisance(self) -> int:
+        """Size of η (2K)."""
+        return 2 * self.variance.size
+
+    def _waves(self, east, north) -> np.ndarray:
+        east, north = np.asarray(east, float), np.asarray(north, float)
+        arg = east[:, None] * self.kx + north[:, None] * self.ky
+        return np.concatenate([np.cos(arg), np.sin(arg)], axis=1)
+
+    def basis(self, east, north) -> np.ndarray:
+        """g(x)ᵀ at points (m,): shape (m, 2K); the field there is g η, η ~ N(0, I)."""
+        east = np.asarray(east, float).reshape(-1)
+        return self._waves(east, np.asarray(north, float).reshape(-1)) @ self._transform
+
+    def covariance(self, east, north) -> np.ndarray:
+        """The field's covariance between the points (m, m), conditioned like the world's."""
+        g = self.basis(east, north)
+        return g @ g.T
+
+    def coefficients_of(self, wave) -> np.ndarray:
+        """η of a WaveField drawn with these wavenumbers (its phases), for checks: the
+        conditioned field is then ``basis(x) @ η``."""
+        a, ph = np.asarray(wave.amplitude, float), np.asarray(wave.phase, float)
+        theta = np.concatenate([a * np.cos(ph), -a * np.sin(ph)])
+        root = np.sqrt(np.concatenate([self.variance, self.variance]))
+        return np.where(root > 0, theta / np.where(root > 0, root, 1.0), 0.0)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
 class PosteriorBound:
     """The posterior CRB of one noise choice.
 
     Attributes
     ----------
     noise : str
-        "model" or "true".
+        "model", "true", "true_correlated" or "true_correlated_unanchored".
     position_cov_m2 : ndarray, shape (K, 3, 3)
         Bound on the covariance of X(k) at every ping (m²).
     bias_cov : ndarray, shape (K, 2, 2)
@@ -138,7 +249,13 @@ class CrbResult:
     ``ssp_representation_rms_mps``, ``n_acoustic`` and ``n_acoustic_inactive``
     (factors without an eigenray at the truth, left out), ``contacts_without_truth``
     (contact variables whose detections are false alarms, linearized at their
-    initial guess and not counted), ``n_variables``, ``n_patches``.
+    initial guess and not counted), ``n_variables``, ``n_patches``; with a
+    correlated bound, ``seabed_smooth_misfit_m`` (the white σ of its seabed
+    rows: the RMS of the world's smooth seabed, without roughness, about the
+    planes fitted to it per patch), ``seabed_field_mismatch_m`` (the largest
+    difference over the fan cells between the true seabed and the smooth one
+    plus :class:`SeabedField` at the world's own phases: zero when the field
+    is the simulator's), ``n_seabed_rows``, ``n_seabed_nuisance``.
     """
 
     bounds: dict[str, PosteriorBound]
@@ -218,12 +335,15 @@ def _eof_truth(builder: GraphBuilder, columns) -> dict[int, np.ndarray]:
     return out
 
 
-def _seabed_truth(builder: GraphBuilder, log: MissionLog):
-    """Plane (d0, g_e, g_n) of each patch fitted to the true fan cells in it, and residuals."""
+def _seabed_truth(builder: GraphBuilder, log: MissionLog, depth_m=None):
+    """Plane (d0, g_e, g_n) of each patch fitted to the true fan cells in it, and residuals
+    (``depth_m``: another depth of the same cells, e.g. the smooth seabed without roughness)."""
     truth = log.truth
     e, n, z = (
         np.asarray(v, dtype=float) for v in (truth.fan_east_m, truth.fan_north_m, truth.fan_depth_m)
     )
+    if depth_m is not None:
+        z = np.asarray(depth_m, dtype=float)
     planes, residuals = {}, []
     if not builder.patches or builder.patch_anchor is None:
         return planes, np.zeros(0)
@@ -372,6 +492,165 @@ def _marginal_function(linear: gtsam.GaussianFactorGraph, truth: gtsam.Values, d
     return lambda key: cov[slice(*offsets[key]), slice(*offsets[key])]
 
 
+#: Factor groups (:data:`FACTOR_GROUPS`) whose residual is a seabed depth: their noise has
+#: the roughness of the seabed at each row's point.
+SEABED_GROUPS = ("seabed", "on_seabed")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class WhitenedSystem:
+    """Every factor of a graph linearized at the truth, whitened, stacked: J (rows, n).
+
+    ``seabed_rows``: the rows of :data:`SEABED_GROUPS`' factors; ``seabed_d0`` the
+    whitened Jacobian of each by the depth of its patch plane (which is its
+    Jacobian by the seabed depth at its point: the residual's noise from a
+    seabed δ higher there is −``seabed_d0`` δ); ``seabed_east``, ``seabed_north``
+    the point (the plane point a return's residual is measured at, the
+    contact's position), read off the plane Jacobian (∂/∂(g_e, g_n) over
+    ∂/∂d0 is the point's offset from the patch origin). ``offset`` and
+    ``dims``: each key's columns.
+    """
+
+    jacobian: object  # scipy.sparse.csr_matrix
+    seabed_rows: np.ndarray
+    seabed_d0: np.ndarray
+    seabed_east: np.ndarray
+    seabed_north: np.ndarray
+    offset: dict
+    dims: dict
+    n: int
+
+
+def whitened_system(
+    rest: gtsam.NonlinearFactorGraph,
+    terms,
+    truth: gtsam.Values,
+    builder: GraphBuilder,
+    acoustic_sqrt_information=None,
+) -> WhitenedSystem:
+    """:class:`WhitenedSystem` of ``rest`` and the acoustic ``terms`` at ``truth`` (the
+    acoustic rows whitened as in :func:`information_graph`, inactive ones left out)."""
+    from scipy import sparse
+
+    offset, dims, n = {}, {}, 0
+    for key in truth.keys():
+        offset[key], dims[key] = n, truth.atVector(key).size
+        n += dims[key]
+    origin_of = {p: builder._cell_origin(cell) for cell, p in builder.patches.items()}
+    chr_s = gtsam.Symbol(S(0)).chr()
+    data, rows_i, cols_i = [], [], []
+    seabed_rows, d0s, easts, norths = [], [], [], []
+    row0 = 0
+
+    def add(keys, blocks):
+        nonlocal row0
+        m = blocks[0].shape[0]
+        pairs = zip(keys, blocks, strict=True)
+        cols = np.concatenate([offset[k] + np.arange(b.shape[1]) for k, b in pairs])
+        vals = np.concatenate([np.asarray(b, float) for b in blocks], axis=1)
+        data.append(vals.ravel())
+        rows_i.append(np.repeat(row0 + np.arange(m), cols.size))
+        cols_i.append(np.tile(cols, m))
+        row0 += m
+
+    for i in range(rest.size()):
+        factor = rest.at(i)
+        if factor is None:
+            continue
+        lin = factor.linearize(truth)
+        if not isinstance(lin, gtsam.JacobianFactor):
+            lin = gtsam.JacobianFactor(lin)
+        mat, _ = lin.jacobian()
+        keys, blocks, col = list(lin.keys()), [], 0
+        for key in keys:
+            blocks.append(mat[:, col : col + dims[key]])
+            col += dims[key]
+        if _group_name(factor) in SEABED_GROUPS:
+            where = [j for j, k in enumerate(keys) if gtsam.Symbol(k).chr() == chr_s]
+            patch = int(gtsam.Symbol(keys[where[0]]).index())
+            if patch not in origin_of:
+                raise RuntimeError(f"whitened_system: patch {patch} has no cell (retired?)")
+            hp = blocks[where[0]]
+            d0 = hp[:, 0]
+            safe = np.where(d0 != 0.0, d0, 1.0)
+            e0, n0 = origin_of[patch]
+            seabed_rows.append(row0 + np.arange(mat.shape[0]))
+            d0s.append(d0)
+            easts.append(np.where(d0 != 0.0, e0 + hp[:, 1] / safe, e0))
+            norths.append(np.where(d0 != 0.0, n0 + hp[:, 2] / safe, n0))
+        add(keys, blocks)
+    for term in terms:
+        keys, _, jacs, ok = _term_at(term, truth)
+        if not ok:
+            continue
+        root = term.sqrt_information if acoustic_sqrt_information is None else (
+            acoustic_sqrt_information(term)
+        )  # fmt: skip
+        add(keys, [root @ np.asarray(h, float) for h in jacs])
+    cat = (lambda parts: np.concatenate(parts) if parts else np.zeros(0))  # noqa: E731
+    jac = sparse.csr_matrix(
+        (cat(data), (cat(rows_i).astype(int), cat(cols_i).astype(int))), shape=(row0, n)
+    )
+    return WhitenedSystem(
+        jacobian=jac,
+        seabed_rows=cat(seabed_rows).astype(int),
+        seabed_d0=cat(d0s),
+        seabed_east=cat(easts),
+        seabed_north=cat(norths),
+        offset=offset,
+        dims=dims,
+        n=n,
+    )
+
+
+def correlated_marginals(system: WhitenedSystem, seabed: SeabedField, *, full_covariance=False):
+    """key -> marginal covariance of the system whose seabed rows also carry the roughness.
+
+    Nuisance form [default]: the seabed rows get the columns G = −d0 g(x)ᵀ of η
+    (:class:`SeabedField`), η a prior N(0, I); the Hessian of (θ, η) is
+    factored (sparse LU) and each key's block of its inverse is θ's marginal with
+    η marginalized. ``full_covariance``: the same by the other formula, dense:
+    the seabed rows' whitened noise covariance I + G Gᵀ, information
+    J_oᵀ J_o + J_sᵀ (I + G Gᵀ)⁻¹ J_s (a check; small graphs).
+    """
+    from scipy import sparse
+    from scipy.sparse.linalg import splu
+
+    jac = system.jacobian
+    rows = system.seabed_rows
+    g = -system.seabed_d0[:, None] * seabed.basis(system.seabed_east, system.seabed_north)
+    r = g.shape[1]
+    if full_covariance:
+        dense = jac.toarray()
+        other = np.setdiff1d(np.arange(dense.shape[0]), rows)
+        j_o, j_s = dense[other], dense[rows]
+        noise = np.eye(rows.size) + g @ g.T
+        info = j_o.T @ j_o + j_s.T @ np.linalg.solve(noise, j_s)
+        cov = np.linalg.inv(info)
+        return lambda key: cov[
+            system.offset[key] : system.offset[key] + system.dims[key],
+            system.offset[key] : system.offset[key] + system.dims[key],
+        ]
+    n_rows = jac.shape[0]
+    g_full = sparse.csr_matrix(
+        (g.ravel(), (np.repeat(rows, r), np.tile(np.arange(r), rows.size))), shape=(n_rows, r)
+    )
+    top = sparse.hstack([jac, g_full])
+    prior = sparse.hstack([sparse.csr_matrix((r, system.n)), sparse.identity(r, format="csr")])
+    aug = sparse.vstack([top, prior]).tocsc()
+    lu = splu((aug.T @ aug).tocsc())
+    total = system.n + r
+
+    def marginal(key):
+        start, dim = system.offset[key], system.dims[key]
+        unit = np.zeros((total, dim))
+        unit[start : start + dim] = np.eye(dim)
+        block = lu.solve(unit)[start : start + dim]
+        return 0.5 * (block + block.T)
+
+    return marginal
+
+
 def _summary(pos_cov, bias_cov, contact_cov, ssp_var, ssp_floor) -> dict:
     k = pos_cov.shape[0]
 
@@ -408,8 +687,7 @@ def _summary(pos_cov, bias_cov, contact_cov, ssp_var, ssp_floor) -> dict:
     return out
 
 
-def _bound(name, linear, truth, log, contacts, columns, eof_truth_of, dense) -> PosteriorBound:
-    marginal = _marginal_function(linear, truth, dense)
+def _bound(name, marginal, log, contacts, columns, eof_truth_of) -> PosteriorBound:
     n_ping = len(log.pings)
     pos_cov = np.array([marginal(X(k)) for k in range(n_ping)])
     bias_cov = np.array([marginal(B(k)) for k in range(n_ping)])
@@ -471,6 +749,7 @@ def posterior_crb(
     noise: tuple[str, ...] = ("model", "true"),
     true_noise: TrueNoise | None = None,
     dense: bool = False,
+    world=None,
 ) -> CrbResult:
     """The posterior CRB of the batch smoother's graph of a simulated log, at the truth.
 
@@ -482,13 +761,25 @@ def posterior_crb(
     config : SmootherConfig, optional
         The smoother's configuration whose graph is bounded [defaults].
     noise : tuple of str
-        Which bounds: "model" (the factors' own noise) and/or "true" (the
-        simulator's, :data:`TRUE_NOISE_NOTES`).
+        Which bounds: "model" (the factors' own noise), "true" (the
+        simulator's, :data:`TRUE_NOISE_NOTES`, the seabed roughness white),
+        "true_correlated" (the same with the roughness the correlated random
+        surface it is, conditioned at the world's anchors as the simulator
+        does) and "true_correlated_unanchored" (that surface stationary, no
+        anchors). The last two need ``world``.
     true_noise : TrueNoise, optional
         Options of the true-noise graph [defaults].
     dense : bool
         Invert the dense Hessian instead of GTSAM's sparse marginals (small
         graphs; a check of the sparse path) [False].
+    world : World, optional
+        The simulated world that made the log (the log's truth does not carry
+        the seabed's roughness field): for a scenario and seed,
+        ``load_scenario(name).world_for(seed)``, the world
+        :meth:`~graphslam.scenarios.config.Scenario.simulate` draws. Read: its
+        ``roughness`` (a WaveField), ``roughness_anchors_m()`` and
+        ``smooth_seabed_depth_m`` (:class:`~graphslam.scenarios.transit.SabTransitWorld`);
+        a world without ``roughness`` has none.
 
     Returns
     -------
@@ -503,9 +794,16 @@ def posterior_crb(
     """
     if log_with_truth.truth is None:
         raise ValueError("posterior_crb: the log has no truth (log_with_truth.truth is None)")
-    bad = sorted(set(noise) - {"model", "true"})
+    known = {"model", "true", *CORRELATED_BOUNDS}
+    bad = sorted(set(noise) - known)
     if bad:
-        raise ValueError(f"posterior_crb: noise {bad[0]!r} is unknown (model, true)")
+        raise ValueError(f"posterior_crb: noise {bad[0]!r} is unknown ({', '.join(sorted(known))})")
+    correlated = [name for name in CORRELATED_BOUNDS if name in noise]
+    if correlated and world is None:
+        raise ValueError(
+            f"posterior_crb: noise {correlated[0]!r} needs the world that made the log "
+            "(world=scenario.world_for(seed)): the log's truth has no roughness field"
+        )
     config = config or SmootherConfig()
     true_noise = true_noise or TrueNoise()
     log = screen(log_with_truth)[0]  # the rows the builder keeps, the truth realigned
@@ -525,8 +823,22 @@ def posterior_crb(
     if "model" in noise:
         linear, inactive["model"] = information_graph(rest, terms, truth)
         bounds["model"] = _bound(
-            "model", linear, truth, log, contacts, columns, eof_truth_of, dense
+            "model", _marginal_function(linear, truth, dense), log, contacts, columns,
+            eof_truth_of,
+        )  # fmt: skip
+    sigma_heading = builder.figures.sigma_heading_rad if true_noise.heading_in_bearing else 0.0
+
+    def true_root(term):
+        a = term.evaluation.arrival
+        sig = np.array(
+            [
+                a.sigma_time_s,
+                a.sigma_elevation_rad,
+                np.hypot(a.sigma_bearing_rad, sigma_heading),
+            ]
         )
+        return np.diag(1.0 / sig)
+
     if "true" in noise:
         t_builder, t_rest, t_values, t_terms = _build(log, _true_config(config, roughness))
         if set(t_values.keys()) != set(values.keys()) or len(t_terms) != len(terms):
@@ -534,21 +846,43 @@ def posterior_crb(
                 "posterior_crb: the true-noise graph has other variables or factors than the "
                 "model's (the builder is expected to be deterministic)"
             )
-        sigma_heading = builder.figures.sigma_heading_rad if true_noise.heading_in_bearing else 0.0
-
-        def true_root(term):
-            a = term.evaluation.arrival
-            sig = np.array(
-                [
-                    a.sigma_time_s,
-                    a.sigma_elevation_rad,
-                    np.hypot(a.sigma_bearing_rad, sigma_heading),
-                ]
-            )
-            return np.diag(1.0 / sig)
-
         linear, inactive["true"] = information_graph(t_rest, t_terms, truth, true_root)
-        bounds["true"] = _bound("true", linear, truth, log, contacts, columns, eof_truth_of, dense)
+        bounds["true"] = _bound(
+            "true", _marginal_function(linear, truth, dense), log, contacts, columns, eof_truth_of
+        )
+    extra_info = {}
+    if correlated:
+        t = log.truth
+        smooth_of = getattr(world, "smooth_seabed_depth_m", None)
+        if smooth_of is None or not len(t.fan_east_m):  # no roughness: the seabed itself
+            smooth = np.asarray(t.fan_depth_m, float)
+        else:
+            smooth = smooth_of(t.fan_east_m, t.fan_north_m)
+        _, misfit = _seabed_truth(builder, log, smooth)
+        white = float(np.sqrt(np.mean(misfit**2))) if misfit.size else 0.0
+        white = max(white, MIN_ROUGHNESS_M)
+        c_builder, c_rest, c_values, c_terms = _build(log, _true_config(config, white))
+        if set(c_values.keys()) != set(values.keys()) or len(c_terms) != len(terms):
+            raise RuntimeError("posterior_crb: the correlated graph has other variables than the "
+                               "model's (the builder is expected to be deterministic)")  # fmt: skip
+        system = whitened_system(c_rest, c_terms, truth, c_builder, true_root)
+        for name in correlated:
+            field_ = SeabedField.from_world(world, anchors=name == "true_correlated")
+            if name == "true_correlated" and len(t.fan_east_m) and field_.n_nuisance:
+                rough = field_.basis(t.fan_east_m, t.fan_north_m) @ field_.coefficients_of(
+                    world.roughness
+                )  # the field as the simulator's world has it, from its own phases
+                extra_info["seabed_field_mismatch_m"] = float(
+                    np.nanmax(np.abs(np.asarray(t.fan_depth_m) - smooth - rough))
+                )
+            bounds[name] = _bound(
+                name, correlated_marginals(system, field_), log, contacts, columns, eof_truth_of
+            )
+        extra_info |= {
+            "seabed_smooth_misfit_m": white,
+            "n_seabed_rows": int(system.seabed_rows.size),
+            "n_seabed_nuisance": SeabedField.from_world(world).n_nuisance,
+        }
     floors = [
         (basis.speed(eof_truth_of[e]) - c_true)[col]
         for e, basis, col, c_true in columns
@@ -567,7 +901,7 @@ def posterior_crb(
         "n_variables": int(values.size()),
         "n_patches": len(planes),
         "n_epochs": builder.n_epochs(),
-    }
+    } | extra_info
     return CrbResult(bounds=bounds, truth=truth, info=info)
 
 
