@@ -412,6 +412,31 @@ def _threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+#: Fewest rows a thread of :func:`fls_many` gets: handing a slice to a thread costs
+#: about as much as tracing a few rays.
+MIN_ROWS_PER_THREAD = 32
+
+_pool: ThreadPoolExecutor | None = None
+
+
+def _thread_pool() -> ThreadPoolExecutor:
+    """One pool per process, its threads kept between calls (a pool made per call cost
+    2-3 ms of thread starts, more than the 32 rays of a seabed factor)."""
+    global _pool
+    if _pool is None:
+        _pool = ThreadPoolExecutor(_threads(), thread_name_prefix="fls_many")
+    return _pool
+
+
+def _forget_pool() -> None:  # a forked child has the pool but not its threads
+    global _pool
+    _pool = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
 def fls_many(
     depth_m,
     speed_mps,
@@ -501,15 +526,16 @@ def fls_many(
             bottom[rows], hint_theta[rows], hint_tau[rows], s_tau[rows], s_theta[rows], 4,
             theta0[rows], up0[rows], nt0[rows], *out,
         )  # fmt: skip
-        # The kernel releases the GIL: one slice of the rows per CPU.
-        cuts = np.linspace(0, rows.size, min(_threads(), rows.size) + 1).astype(int)
+        # The kernel releases the GIL: one slice of the rows per CPU, this thread
+        # tracing the first.
+        n_jobs = max(1, min(_threads(), rows.size // MIN_ROWS_PER_THREAD))
+        cuts = np.linspace(0, rows.size, n_jobs + 1).astype(int)
         jobs = list(zip(cuts[:-1], cuts[1:], strict=True))
-        if len(jobs) == 1:
-            _fastray._fls_many_kernel(*args, 0, rows.size)
-        else:
-            with ThreadPoolExecutor(len(jobs)) as pool:
-                for done in [pool.submit(_fastray._fls_many_kernel, *args, a, b) for a, b in jobs]:
-                    done.result()
+        pool = _thread_pool() if len(jobs) > 1 else None
+        others = [pool.submit(_fastray._fls_many_kernel, *args, a, b) for a, b in jobs[1:]]
+        _fastray._fls_many_kernel(*args, *jobs[0])
+        for done in others:
+            done.result()
         for full, part in zip((up, turns, meas, d_sonar, d_contact, d_speed), out, strict=True):
             full[rows] = part
     return up, turns, meas, d_sonar, d_contact, d_speed

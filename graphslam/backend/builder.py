@@ -18,12 +18,12 @@ from dataclasses import dataclass, field, replace
 import gtsam
 import numpy as np
 
+from graphslam.acoustics._fastray import invert
 from graphslam.acoustics.model import (
     SspModel,
     acoustic_error,
     representation_covariance,
 )
-from graphslam.acoustics.raytrace import invert
 from graphslam.backend.association import (
     NEW_CONTACT_ID,
     TentativeContacts,

@@ -26,8 +26,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from graphslam.acoustics._fastray import invert
 from graphslam.acoustics.model import FlsArrival, SspModel, acoustic_error
-from graphslam.acoustics.raytrace import invert
 
 #: One stored detection: (sonar position (east, north, depth) m at its ping, the arrival).
 Hit = tuple[np.ndarray, FlsArrival]
