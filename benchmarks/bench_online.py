@@ -75,15 +75,17 @@ def run(args) -> dict:
         "methods": {},
     }
     config = SmootherConfig().with_options(args.config)
-    t0 = time.perf_counter()
-    batch = smooth_batch(log, config)
-    out["batch_s"] = time.perf_counter() - t0
-    out["batch"] = _accuracy(log, batch)
     print(
         f"{args.scenario} seed {args.seed}: {out['pings']} pings, {out['detections']} detections, "
         f"{out['fan_cells']} fan cells; kernels {compile_s:.1f} s (compile or cache, apart)"
     )
-    print(f"  batch      {out['batch_s']:7.1f} s   {_fmt(out['batch'])}")
+    out["batch_s"] = float("nan")
+    if not args.skip_batch:
+        t0 = time.perf_counter()
+        batch = smooth_batch(log, config)
+        out["batch_s"] = time.perf_counter() - t0
+        out["batch"] = _accuracy(log, batch)
+        print(f"  batch      {out['batch_s']:7.1f} s   {_fmt(out['batch'])}")
     for name in args.methods:
         cfg = config if name == "isam2" else config.with_options(fixed_lag_s=args.lag)
         profile = cProfile.Profile() if args.profile else None
@@ -104,6 +106,9 @@ def run(args) -> dict:
             "latency_max_ms": float(np.max(lat)),
             "median_per_tenth_ms": tenths,
             **_accuracy(log, est),
+            "factorization": est.info["factorization"],
+            "recoveries": [(r["ping"], r["remedy"]) for r in est.info["recoveries"]],
+            "contacts_restarted": est.info.get("contacts_restarted", 0),
         }
         out["methods"][name] = row
         print(
@@ -112,6 +117,10 @@ def run(args) -> dict:
             f"{row['latency_max_ms']:.0f} ms   {_fmt(row)}"
         )
         print("             medians per tenth (ms): " + " ".join(f"{x:.0f}" for x in tenths))
+        print(
+            f"             {row['factorization']}, recoveries {row['recoveries'] or 'none'}, "
+            f"contacts restarted {row['contacts_restarted']}"
+        )
         if profile is not None:
             text = io.StringIO()
             pstats.Stats(profile, stream=text).sort_stats("cumulative").print_stats(25)
@@ -153,6 +162,11 @@ def main(argv=None) -> int:
         metavar="JSON",
         help="smoother options by name for every method (SmootherConfig.with_options), e.g. "
         '\'{"isam2.seabed_freeze_after_s": 60}\'',
+    )
+    parser.add_argument(
+        "--skip-batch",
+        action="store_true",
+        help="online methods only (no ratio to the batch smoother)",
     )
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--json", metavar="FILE")

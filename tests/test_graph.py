@@ -110,6 +110,42 @@ def test_frozen_factors_keep_online_as_close_to_batch(log, online, batch):
         assert np.all(np.abs(getattr(frozen, field) - getattr(batch, field)) <= tol * sig), field
 
 
+def test_a_rebuild_keeps_the_frozen_factors(log, batch, monkeypatch):
+    """A failed update (injected at ping 10 of a CHOLESKY run, after the factors of
+    pings 0-7 are frozen) rebuilds a fresh QR solver from the failed one's own factor
+    list before the update: what was frozen stays frozen, and every later factor is
+    frozen in its turn, as in the run that did not fail (the same count), so the rest
+    of the run keeps its cheap relinearizations; the estimate stays within
+    :func:`test_online_and_batch_agree`'s tolerances."""
+    from graphslam.backend import online as online_module
+
+    cfg = CONFIG.with_options(
+        **{"isam2.freeze_after_s": 3.0, "isam2.factorization": "CHOLESKY"}
+    )
+    smooth = smooth_online(log, cfg)
+    real, calls = online_module._RecoveringSolver._apply, []
+
+    def failing(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 11:  # one call per ping: ping 10
+            raise RuntimeError("Indeterminate linear system (injected)")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(online_module._RecoveringSolver, "_apply", failing)
+    est = smooth_online(log, cfg)
+    (rec,) = est.info["recoveries"]
+    assert (rec["ping"], rec["remedy"], est.info["factorization"]) == (10, "qr-rebuild", "QR")
+    assert smooth.info["frozen_factors"] >= 20
+    assert est.info["frozen_factors"] == smooth.info["frozen_factors"]
+    for field, cov, tol in (
+        ("position_m", "position_cov_m2", 0.1),
+        ("contact_m", "contact_cov_m2", 0.1),
+        ("bias_mps", "bias_cov", 0.2),
+    ):
+        sig = np.sqrt(np.einsum("kii->ki", getattr(est, cov)))
+        assert np.all(np.abs(getattr(est, field) - getattr(batch, field)) <= tol * sig), field
+
+
 def test_seabed_factors_frozen_at_once_keep_online_as_close_to_batch(log, online, batch):
     """``isam2.seabed_freeze_after_s`` (0 s by default): each seabed factor is frozen at
     the update after the one that added it, so no later relinearization of its pose or
@@ -214,22 +250,46 @@ def test_fixed_lag_stays_close_to_full_isam2(log, online):
     assert np.all(np.isfinite(lagged.position_cov_m2))
 
 
-@pytest.mark.parametrize("gap_fan", [False, True], ids=["contacts", "contacts-and-seabed"])
-def test_fixed_lag_contact_seen_again_after_it_left_the_window(log, gap_fan):
-    """A revisit under a fixed lag: both contacts (and, second case, the seabed fan)
-    go unseen for 9 s, three times the 3 s lag, so their variables leave the window;
-    their next detections start them again as new variables (no crash on a factor to a
-    marginalized key) and the restarted contacts are still where the truth is."""
+def test_fixed_lag_freezes_seabed_factors_as_isam2_does(log):
+    """The fixed lag freezes each seabed factor at the update after the one that added
+    it (``isam2.seabed_freeze_after_s``, 0 s), as plain iSAM2 does; a frozen factor whose
+    pose leaves the 3 s window is marginalized with it (no refresh of a removed factor,
+    no crash on a marginalized EOF or patch key). The estimates stay where the same
+    window with every seabed factor live puts them: within 0.1 sigma."""
+    cfg = CONFIG.with_options(fixed_lag_s=3.0)
+    frozen = smooth_online(log, cfg)
+    live = smooth_online(log, cfg.with_options(**{"isam2.seabed_freeze_after_s": None}))
+    assert live.info["frozen_seabed_factors"] == 0
+    assert frozen.info["frozen_seabed_factors"] >= 5, frozen.info["frozen_seabed_factors"]
+    for field, cov in (("position_m", "position_cov_m2"), ("contact_m", "contact_cov_m2")):
+        sig = np.sqrt(np.einsum("kii->ki", getattr(live, cov)))
+        assert np.all(np.abs(getattr(frozen, field) - getattr(live, field)) <= 0.1 * sig), field
+    assert np.all(np.isfinite(frozen.position_cov_m2))
+
+
+def _gapped(log, gap_fan):
+    """The log with no detection (and, with ``gap_fan``, no fan) in pings 4..10 (9 s)."""
     import dataclasses
 
     det, fan = log.detections, log.fan
     quiet = np.arange(4, 11)  # pings 4..10: 9 s at 1.5 s per ping
-    gapped = dataclasses.replace(
+    return dataclasses.replace(
         log.without_truth(),
         detections=det.select(~np.isin(det.ping_index, quiet)),
         fan=fan.select(~np.isin(fan.ping_index, quiet)) if gap_fan else fan,
     )
-    est = smooth_online(gapped, dataclasses.replace(CONFIG, fixed_lag_s=3.0))
+
+
+@pytest.mark.parametrize("gap_fan", [False, True], ids=["contacts", "contacts-and-seabed"])
+def test_fixed_lag_contact_seen_again_after_it_left_the_window(log, gap_fan):
+    """A revisit under a fixed lag: both contacts (and, second case, the seabed fan)
+    go unseen for 9 s, three times the 3 s lag and the 3 s map lag, so their
+    variables leave the window; their next detections start them again as new variables
+    (no crash on a factor to a marginalized key) and the restarted contacts are still
+    where the truth is."""
+    det = log.detections
+    gapped = _gapped(log, gap_fan)
+    est = smooth_online(gapped, CONFIG.with_options(fixed_lag_s=3.0, fixed_lag_map_s=3.0))
     assert est.info["contacts_restarted"] == 2
     assert (est.info["seabed_patches_retired"] >= 1) == gap_fan
     assert sorted(est.contact_id.tolist()) == sorted(set(det.detection_id.tolist()))
@@ -239,6 +299,21 @@ def test_fixed_lag_contact_seen_again_after_it_left_the_window(log, gap_fan):
         e = est.contact_m[j] - [truth.east_m[i], truth.north_m[i], truth.depth_m[i]]
         assert e @ np.linalg.solve(est.contact_cov_m2[j], e) < 16.3  # 99.9 % of chi2(3)
     assert np.all(np.isfinite(est.position_m))
+
+
+def test_fixed_lag_keeps_contacts_for_the_map_lag(log):
+    """The same 9 s gap with the default map lag (1800 s): the poses leave the 3 s
+    window but the contacts stay, held by the poses' marginal, so their next detections
+    join the same variables (nothing restarted: the revisit closes the loop) and the
+    contacts end where plain iSAM2 on the same log puts them (measured: within 0.05
+    sigma; restarted after a 3 s map lag, up to 1.3 sigma away)."""
+    gapped = _gapped(log, False)
+    full = smooth_online(gapped, CONFIG)
+    est = smooth_online(gapped, CONFIG.with_options(fixed_lag_s=3.0))
+    assert est.info["contacts_restarted"] == 0
+    assert est.contact_id.tolist() == full.contact_id.tolist()
+    sig = np.sqrt(np.einsum("kii->ki", est.contact_cov_m2))
+    assert np.all(np.abs(est.contact_m - full.contact_m) <= 0.1 * sig)
 
 
 def test_data_association_without_track_ids():

@@ -210,7 +210,12 @@ class Isam2Config:
         nearly every acoustic factor at every ping; 0.2 m for positions and
         contacts still let the count grow with the mission.
     factorization : str
-        "QR" (robust to ill-conditioning) or "CHOLESKY" ["QR"].
+        "CHOLESKY" or "QR" (slower, more robust to ill-conditioning)
+        ["CHOLESKY": on seed-5.2-revisit the whole online run and its p99
+        a third shorter than with QR, the same estimate to the printed
+        digits; an update Cholesky cannot factor is recovered by a fresh QR
+        solver from the same factors, frozen ones as frozen, QR from then
+        on (docs/journal.md)].
     optimizer : str
         "gauss-newton" or "dogleg" (iSAM2 with a trust region, which
         evaluates the error of the whole graph at every update, so its
@@ -240,9 +245,12 @@ class Isam2Config:
         refresh, but each evaluation inverts its ~32 returns by ray
         tracing (2-5 ms): live for 60 s, every relinearization of the
         coefficients or of a patch re-inverted the last minute's fans (20-40
-        factors, 50-80 ms of the p99 updates on seed-5.2-revisit). None: as
-        ``freeze_after_s`` [0.0: the same position, contact depth and SSP
-        errors there to 2 %, docs/performance.md].
+        factors, 50-80 ms of the p99 updates on seed-5.2-revisit). The fixed
+        lag freezes them too (its window would hold them all live); a frozen
+        factor is marginalized with its variables when they leave. None: as
+        ``freeze_after_s`` (the fixed lag: never frozen) [0.0: the same
+        position, contact depth and SSP errors there to 2 %,
+        docs/performance.md].
     refresh_seabed_per_update : int
         At most this many of an update's ``refresh_per_update`` refreshed
         factors are seabed factors, the next stale ones waiting for the
@@ -258,7 +266,7 @@ class Isam2Config:
     """
 
     relinearize_threshold: float | tuple[tuple[str, float], ...] = RELINEARIZE_THRESHOLDS
-    factorization: str = "QR"
+    factorization: str = "CHOLESKY"
     optimizer: str = "gauss-newton"
     freeze_after_s: float | None = 60.0
     refresh_per_update: int = 20
@@ -412,11 +420,23 @@ class SmootherConfig:
         Online only: keep poses and biases of the last ``fixed_lag_s``
         seconds in the smoother and marginalize older ones
         (``IncrementalFixedLagSmoother``) for bounded latency on long
-        missions; contacts and seabed patches stay while they are observed
-        within the lag, the current SSP epoch always [None: full iSAM2]. A
-        contact detected again after its variable left starts again as a
-        new variable (``GraphBuilder.retire``): the revisit does not close
-        the loop, which takes the full smoother.
+        missions; the map (contacts, seabed patches, SSP epochs) for
+        ``fixed_lag_map_s`` after its last factor, the current SSP epoch
+        always [None: full iSAM2].
+    fixed_lag_map_s : float or None
+        Fixed lag only: a contact, seabed patch or SSP epoch stays in the
+        window this long after the last factor on it (s; at least
+        ``fixed_lag_s``), held by the marginal of the poses that saw it, so
+        that a revisit within that time closes the loop through the same
+        variables and a past epoch's profile is still refined by what the
+        contacts it saw tell later; the window then holds the map of the
+        last ``fixed_lag_map_s`` (a dense marginal block, re-eliminated
+        when one of it is seen). A contact detected again after its
+        variable left starts again as a new variable, a seabed cell whose
+        patch left gets a new patch (``GraphBuilder.retire``): that revisit
+        does not close the loop. None: the map never leaves [1800: half an
+        hour; on seed-5.2-revisit, whose loop comes back to its first
+        contacts after 20 minutes, docs/performance.md].
     marginals : bool
         Compute marginal covariances of every variable [True].
     """
@@ -434,6 +454,7 @@ class SmootherConfig:
     contact_prior_sigma_m: float = 300.0
     contact_init_delay_pings: int = 2
     fixed_lag_s: float | None = None
+    fixed_lag_map_s: float | None = 1800.0
     marginals: bool = True
 
     def __post_init__(self) -> None:
@@ -446,6 +467,7 @@ class SmootherConfig:
                 "association_sigma_m",
                 "contact_prior_sigma_m",
                 "fixed_lag_s",
+                "fixed_lag_map_s",
             ),
             integer_min={"contact_init_delay_pings": 0},
         )

@@ -25,7 +25,7 @@ from graphslam.backend.journal import (
     header_record,
 )
 from graphslam.backend.products import estimate_products, safe_marginal
-from graphslam.factors.keys import A
+from graphslam.factors.keys import A, L, S
 from graphslam.missionlog import MissionLog
 
 log_ = logging.getLogger(__name__)
@@ -180,7 +180,13 @@ class _RecoveringSolver:
         self.eof_modes = tuple(eof_modes)
         self.mode_peaks = mode_peaks
         self.factorization = config.isam2.factorization
-        self.accepted = gtsam.NonlinearFactorGraph()
+        # What a rebuild starts from. Plain iSAM2: the solver's own factor list, index by
+        # index (None where removed), frozen factors as frozen, so a rebuild keeps them
+        # (and keeps relinearizations cheap for the rest of the run). The fixed lag's
+        # marginalization changes its list behind our back: every accepted factor, as it
+        # came.
+        self.mirror: list | None = [] if config.fixed_lag_s is None else None
+        self.accepted = gtsam.NonlinearFactorGraph() if self.mirror is None else None
         self.stamps: dict[int, float] = {}  # fixed-lag: last time each key was touched
         self.recoveries: list[dict] = []
         # Plain iSAM2 with ``isam2.freeze_after_s``: the solver's indices of each
@@ -189,11 +195,13 @@ class _RecoveringSolver:
             config.isam2.freeze_after_s
         )
         self.live: list[tuple[float, list[int], list[int]]] = []
-        # The seabed factors of recent pings, frozen after ``isam2.seabed_freeze_after_s``.
-        self.seabed_freeze_after_s = None
-        if self.freeze_after_s is not None:
-            sb = config.isam2.seabed_freeze_after_s
-            self.seabed_freeze_after_s = self.freeze_after_s if sb is None else float(sb)
+        # The seabed factors of recent pings, frozen after ``isam2.seabed_freeze_after_s``
+        # (in the fixed lag too: its window holds a minute of them, each re-inverting its
+        # returns at every relinearization of the coefficients or of its patch).
+        sb = config.isam2.seabed_freeze_after_s
+        self.seabed_freeze_after_s = None if sb is None else float(sb)
+        if self.freeze_after_s is not None and sb is None:
+            self.seabed_freeze_after_s = self.freeze_after_s
         self.live_seabed: list[tuple[float, list[int]]] = []
         # Poses and biases of frozen pings: all their factors are linear, so iSAM2 is
         # told not to relinearize them (noRelinKeys; the same solution, without
@@ -235,8 +243,8 @@ class _RecoveringSolver:
             result = self.solver.update(graph, values, list(remove), noRelinKeys=settled)
             self.new_indices = list(result.getNewFactorsIndices())
         else:
-            self.solver.update(graph, values, stamps)
-            self.new_indices = []
+            self.solver.update(graph, values, stamps, list(remove))
+            self.new_indices = list(self.solver.getISAM2Result().getNewFactorsIndices())
         estimate = self.solver.calculateEstimate()
         for key in check_keys:
             if estimate.exists(key) and not np.all(np.isfinite(estimate.atVector(key))):
@@ -264,42 +272,82 @@ class _RecoveringSolver:
         try:
             estimate = self._apply(full, values, stamps, check, remove)
         except (RuntimeError, ValueError) as exc:  # ValueError: a factor refused them
-            estimate = self._recover(k, graph, values, stamps, known, exc)
-            # A fresh solver holds every factor as it came: nothing is frozen any more.
-            self.live.clear()
-            self.live_seabed.clear()
-            self.frozen.clear()
-            self.stale.clear()
-            self.settled = gtsam.KeyList()
-            self.pending_settled.clear()
-        else:
-            self.accepted.push_back(graph)
-            n = graph.size()
-            for (_, _, entry), idx in zip(swaps, self.new_indices[n:], strict=True):
-                entry.index = idx
-                self.frozen[idx] = entry
-                if entry.coeff is not None:
-                    self.a_keys.add(entry.coeff[0])
-            for key in self.pending_settled:
-                self.settled.push_back(key)
-            self.pending_settled.clear()
-            self.n_frozen += sum(1 for _, _, e in swaps if not e.refreshes)
-            self.n_refreshed += sum(1 for _, _, e in swaps if e.refreshes)
-            self.n_frozen_seabed += sum(
-                1 for _, _, e in swaps if not e.refreshes and _is_seabed(e.factor)
+            estimate, graph, new_indices = self._recover(
+                k, graph, values, stamps, known, exc, swaps, remove
             )
-            if self.freeze_after_s is not None and time_s is not None:
-                traced, seabed = [], []
-                for i, idx in enumerate(self.new_indices[:n]):
-                    factor = graph.at(i)
-                    if isinstance(factor, gtsam.CustomFactor):
-                        (seabed if _is_seabed(factor) else traced).append(idx)
-                own = [key for key in values.keys() if chr(gtsam.Symbol(key).chr()) in "xb"]
-                self.live.append((float(time_s), traced, own))
-                if seabed:
-                    self.live_seabed.append((float(time_s), seabed))
+            if self.mirror is None:
+                # The fixed lag's fresh solver holds every factor as it came: nothing
+                # is frozen any more.
+                self.live.clear()
+                self.live_seabed.clear()
+                self.frozen.clear()
+                self.stale.clear()
+                self.a_keys.clear()
+                self.a_seen.clear()
+                self.pending_settled.clear()
+            else:
+                self._register(graph, values, swaps, new_indices, time_s)
+        else:
+            if self.mirror is None:
+                self.accepted.push_back(graph)
+            else:
+                for idx in remove:
+                    self.mirror[idx] = None
+                for i, idx in enumerate(self.new_indices):
+                    self.mirror.extend([None] * (idx + 1 - len(self.mirror)))
+                    self.mirror[idx] = full.at(i)
+            self._register(graph, values, swaps, self.new_indices, time_s)
+            if self.config.fixed_lag_s is not None:
+                self._forget_marginalized()
         self.stamps.update(stamps)
         return estimate
+
+    def _register(self, graph, values, swaps, new_indices, time_s) -> None:
+        """Book an accepted update: ``new_indices`` are the solver's indices of ``graph``'s
+        factors, then of the swaps' linear factors (frozen or refreshed)."""
+        n = graph.size()
+        for (_, _, entry), idx in zip(swaps, new_indices[n:], strict=True):
+            entry.index = idx
+            self.frozen[idx] = entry
+            if entry.coeff is not None:
+                self.a_keys.add(entry.coeff[0])
+        for key in self.pending_settled:
+            self.settled.push_back(key)
+        self.pending_settled.clear()
+        self.n_frozen += sum(1 for _, _, e in swaps if not e.refreshes)
+        self.n_refreshed += sum(1 for _, _, e in swaps if e.refreshes)
+        self.n_frozen_seabed += sum(
+            1 for _, _, e in swaps if not e.refreshes and _is_seabed(e.factor)
+        )
+        if time_s is not None and (
+            self.freeze_after_s is not None or self.seabed_freeze_after_s is not None
+        ):
+            traced, seabed = [], []
+            for i, idx in enumerate(new_indices[:n]):
+                factor = graph.at(i)
+                if isinstance(factor, gtsam.CustomFactor):
+                    (seabed if _is_seabed(factor) else traced).append(idx)
+            if self.freeze_after_s is not None:
+                own = [key for key in values.keys() if chr(gtsam.Symbol(key).chr()) in "xb"]
+                self.live.append((float(time_s), traced, own))
+            if seabed and self.seabed_freeze_after_s is not None:
+                self.live_seabed.append((float(time_s), seabed))
+
+    def _reindex(self, new_of: dict[int, int]) -> None:
+        """A rebuilt solver numbers the factors afresh: ``new_of[old index]``."""
+        frozen = {}
+        for idx, entry in self.frozen.items():
+            if idx in new_of:
+                entry.index = new_of[idx]
+                frozen[entry.index] = entry
+        self.frozen = frozen
+        self.live = [
+            (t, [new_of[i] for i in idx if i in new_of], own) for t, idx, own in self.live
+        ]
+        self.live_seabed = [
+            (t, [new_of[i] for i in idx if i in new_of]) for t, idx in self.live_seabed
+        ]
+        self.stale = [new_of[i] for i in self.stale if i in new_of]
 
     def _linearized(self, factor) -> tuple[gtsam.LinearContainerFactor, np.ndarray | None]:
         """``factor`` as iSAM2 holds it: linearized at the current linearization point."""
@@ -323,16 +371,18 @@ class _RecoveringSolver:
         replaces, frozen factor, entry)`` for each.
         """
         swaps = []
-        if self.freeze_after_s is None or time_s is None:
+        if time_s is None or (self.freeze_after_s is None and self.seabed_freeze_after_s is None):
             return swaps
-        factors = self.solver.getFactorsUnsafe()
+        factors = self._factors()
         due = []
         # Seabed factors first: their horizon is at most the others' (Isam2Config).
         while self.live_seabed and (
             self.live_seabed[0][0] < float(time_s) - self.seabed_freeze_after_s
         ):
-            due.extend(self.live_seabed.pop(0)[1])
-        while self.live and self.live[0][0] < float(time_s) - self.freeze_after_s:
+            due.extend(i for i in self.live_seabed.pop(0)[1] if factors.exists(i))
+        while self.freeze_after_s is not None and self.live and (
+            self.live[0][0] < float(time_s) - self.freeze_after_s
+        ):
             _, indices, own = self.live.pop(0)
             # The ping's pose and bias: every factor on them is linear from now on.
             self.pending_settled.extend(own)
@@ -342,6 +392,26 @@ class _RecoveringSolver:
             linear, coeff = self._linearized(factor)
             swaps.append((idx, linear, _Frozen(factor, coeff)))
         return swaps
+
+    def _factors(self) -> gtsam.NonlinearFactorGraph:
+        """The solver's own factor list (not a copy), indexed as its update results are."""
+        if self.config.fixed_lag_s is None:
+            return self.solver.getFactorsUnsafe()
+        return self.solver.getISAM2().getFactorsUnsafe()
+
+    def _forget_marginalized(self) -> None:
+        """Fixed lag: drop the frozen factors the window's marginalization has removed.
+
+        The smoother replaces every factor on a variable that left the window by the
+        marginal on what stays; a frozen factor among them has nothing left to refresh,
+        nor have the EOF coefficients of an epoch that left.
+        """
+        factors = self._factors()
+        for idx in [idx for idx in self.frozen if not factors.exists(idx)]:
+            del self.frozen[idx]
+        if any(not self.lin_point.exists(key) for key in self.a_keys):
+            self.a_keys = {key for key in self.a_keys if self.lin_point.exists(key)}
+            self.a_seen = {key: v for key, v in self.a_seen.items() if key in self.a_keys}
 
     def _refresh(self) -> list:
         """Frozen factors linearized where the EOF coefficients no longer are, linearized again.
@@ -406,7 +476,15 @@ class _RecoveringSolver:
                 return True
         return False
 
-    def _recover(self, k, graph, values, stamps, known, first: Exception) -> gtsam.Values:
+    def _recover(self, k, graph, values, stamps, known, first: Exception, swaps, remove):
+        """A fresh solver that takes ping ``k``'s update, by the first remedy that works.
+
+        Plain iSAM2's fresh solver starts from the failed one's factor list before the
+        update (frozen factors as frozen), less ``remove``, then the weak priors, the
+        ping's factors and the swaps' linear factors; the fixed lag's from every accepted
+        factor as it came, the ping's and the priors. Returns the estimate, the ping's
+        factors it kept and the new indices of those and of the swaps (iSAM2).
+        """
         init = gtsam.Values(known())
         init.insert(values)
         remedies = []
@@ -420,21 +498,39 @@ class _RecoveringSolver:
         error = _error_text(first)
         log_.warning("ping %d: the %s update failed: %s", k, self.factorization, error)
         all_stamps = {**self.stamps, **stamps}
+        base, new_of = gtsam.NonlinearFactorGraph(), {}
+        if self.mirror is None:
+            base.push_back(self.accepted)
+        else:
+            gone = set(remove)
+            for idx, factor in enumerate(self.mirror):
+                if factor is not None and idx not in gone:
+                    new_of[idx] = base.size()
+                    base.add(factor)
         for remedy, prior_keys in remedies:
             self.factorization = "QR"
             self._start()
             priors = _weak_priors(prior_keys, init)
             kept = gtsam.NonlinearFactorGraph() if remedy == "drop-ping" else graph
-            full = gtsam.NonlinearFactorGraph(self.accepted)
-            full.push_back(kept)
+            full = gtsam.NonlinearFactorGraph(base)
             full.push_back(priors)
+            full.push_back(kept)
+            if self.mirror is not None:
+                for _, linear, _ in swaps:
+                    full.add(linear)
             try:
                 estimate = self._apply(full, init, all_stamps, list(init.keys()))
             except (RuntimeError, ValueError) as exc:
                 log_.warning("ping %d: remedy %s failed too: %s", k, remedy, _error_text(exc))
                 continue
-            self.accepted.push_back(kept)
-            self.accepted.push_back(priors)
+            new_indices = []
+            if self.mirror is None:
+                self.accepted.push_back(kept)
+                self.accepted.push_back(priors)
+            else:
+                self.mirror = [full.at(i) for i in range(full.size())]
+                self._reindex(new_of)
+                new_indices = self.new_indices[base.size() + priors.size():]
             self.recoveries.append(
                 {
                     "ping": int(k),
@@ -452,7 +548,7 @@ class _RecoveringSolver:
                 full.size(),
                 len(prior_keys),
             )
-            return estimate
+            return estimate, kept, new_indices
         raise RuntimeError(f"ping {k}: the online solver failed and no remedy worked: {error}")
 
     def marginal(self, key, dim) -> np.ndarray:
@@ -519,7 +615,12 @@ def smooth_online(
     current = gtsam.Values()
     frozen = gtsam.Values()  # fixed-lag: estimates of keys that left the window
     frozen_cov: dict[int, np.ndarray] = {}
-    last_seen: dict[int, float] = {}
+    last_seen: dict[int, float] = {}  # fixed lag: when each key was last in a factor
+    map_lag = None
+    if lag is not None:
+        map_lag = np.inf if config.fixed_lag_map_s is None else config.fixed_lag_map_s
+        map_lag = max(float(map_lag), float(lag))
+    map_keys = _MapKeys()
     latency = np.full(len(log.pings), np.nan)
     t_start = time.perf_counter()
     times = log.pings.time_s
@@ -541,9 +642,15 @@ def smooth_online(
                     # The current SSP epoch stays, measured at this ping or not.
                     new_stamps[int(A(builder.epoch_of(k)))] = stamp
                 last_seen.update(new_stamps)
+                # The map (contacts, seabed patches, SSP epochs) stays for fixed_lag_map_s
+                # after its last factor: the smoother is told it was seen now, until then.
+                for key, seen in last_seen.items():
+                    if key in map_keys and seen >= stamp - map_lag:
+                        new_stamps.setdefault(key, stamp)
                 # Variables older than the lag leave at this update: keep their products.
                 for key, seen in list(last_seen.items()):
-                    if seen < stamp - lag:
+                    horizon = map_lag if key in map_keys else lag
+                    if seen < stamp - horizon:
                         frozen.insert(key, current.atVector(key))
                         if config.marginals:
                             frozen_cov[key] = state.marginal(key, current.atVector(key).size)
@@ -580,6 +687,21 @@ def smooth_online(
     if writer is not None:
         est.info["journal"] = journal_info | {"appended_pings": len(log.pings) - len(replay)}
     return est
+
+
+class _MapKeys:
+    """``key in _MapKeys()``: whether a key is the map's, not the track's: a contact, a
+    seabed patch or an SSP epoch's EOF coefficients (its letter, cached)."""
+
+    def __init__(self) -> None:
+        self._letters = {gtsam.Symbol(f(0)).chr() for f in (L, S, A)}
+        self._known: dict[int, bool] = {}
+
+    def __contains__(self, key) -> bool:
+        hit = self._known.get(key)
+        if hit is None:
+            hit = self._known[key] = gtsam.Symbol(int(key)).chr() in self._letters
+        return hit
 
 
 def _merged(frozen: gtsam.Values, live: gtsam.Values) -> gtsam.Values:
