@@ -50,7 +50,7 @@ import gtsam
 import numpy as np
 
 from graphslam.acoustics import _fastray
-from graphslam.acoustics.measurement import fls_many
+from graphslam.acoustics.measurement import fls_many, run_rows
 from graphslam.acoustics.model import SspModel
 from graphslam.acoustics.ssp import PROFILE_FLOOR_M
 from graphslam.factors.acoustic import FactorStats, LastPoint
@@ -260,28 +260,12 @@ def seabed_points(returns: FanReturns, model: SspModel, sonar, coefficients=None
     return inv.east, inv.north, inv.depth, inv.ok
 
 
-def _plane_rays(returns, model, sonar, plane, coefficients, idx, rng_m, ext, floor, dz_source):
-    """Forward eigenrays of returns ``idx`` to the points of the plane at horizontal ranges
-    ``rng_m`` along their beams: ``(up, meas (q, 2), d_sonar_z (q, 2), g_z (q, 2),
-    g_r (q, 2), d_speed (q, 2, nodes), east, north)``."""
-    offset = returns.sonar_offset_m[idx]
-    az = returns.heading_rad + returns.bearing_rad[idx]
-    sa, ca = np.sin(az), np.cos(az)
-    d0, ge, gn = (float(v) for v in plane)
-    e0, n0 = returns.origin_m
-    east = sonar[0] + offset[:, 0] + rng_m * sa
-    north = sonar[1] + offset[:, 1] + rng_m * ca
-    depth = d0 + ge * (east - e0) + gn * (north - n0)
-    # The ray from the ping's mean source depth; a return's own vertical offset moves
-    # its target the other way (as in the inversion).
-    target = depth - (offset[:, 2] - dz_source)
-    up, _, meas, d_sonar, d_contact, d_speed = _bottom_rays(
-        returns, idx, ext, floor, sonar[2],
-        np.stack([rng_m * sa, rng_m * ca, np.minimum(target, floor)], axis=1),
-    )  # fmt: skip
-    g_z = d_contact[:, :2, 2]
-    g_r = np.einsum("qij,qj->qi", d_contact[:, :2, :2], np.stack([sa, ca], axis=1))
-    return up, meas[:, :2], d_sonar[:, :2, 2], g_z, g_r, d_speed[:, :2, :], east, north
+def _profile_rows(z0, c0, bottom_m: float):
+    """The nodes continued at constant speed to ``bottom_m`` (as
+    :meth:`SoundSpeedProfile.extended_to`), as fresh writable float arrays."""
+    if bottom_m <= z0[-1]:
+        return np.array(z0, dtype=float), np.array(c0, dtype=float)
+    return np.append(z0, bottom_m), np.append(c0, c0[-1])
 
 
 def seabed_error(
@@ -314,48 +298,82 @@ def seabed_error(
 
     Returns ``(error (m,), H_sonar (m, 3), H_plane (m, 3), H_coeff (m, k), ok (m,))``;
     rows where ``ok`` is False (not invertible, no ray to the plane) are zero.
+
+    Every seabed-factor evaluation of both solvers comes here: a few dozen
+    rays, each traced ``n_iter + 1`` times. Done step by step in numpy around
+    small compiled calls, most of the time went to the calls' Python and
+    numpy overhead, not to the rays; so the returns are inverted from the
+    node arrays (:func:`~graphslam.acoustics._fastray.invert_nodes`, no
+    profile objects) and each return's whole Gauss–Newton runs in one
+    compiled call (:func:`~graphslam.acoustics._fastray._plane_nearest_kernel`,
+    the same arithmetic). The numbers are those of the step-by-step
+    evaluation, :func:`graphslam.factors._seabed_reference.seabed_error_reference`,
+    bit for bit (``tests/test_seabed.py``).
     """
     m = len(returns)
     err = np.zeros(m)
     h_s = np.zeros((m, 3))
     h_p = np.zeros((m, 3))
     h_a = np.zeros((m, model.n_coefficients))
-    inv = _invert(returns, model, sonar, coefficients, jacobians=False)
-    ok = inv.ok.copy()
-    if not ok.any():
+    ok = np.zeros(m, bool)
+    if not m:
         return err, h_s, h_p, h_a, ok
-    ssp = model.nodes(coefficients)[0]
-    n_nodes = ssp.n_nodes
+    _, z0, c0, speed_jac = model.nodes(coefficients)
+    n_nodes = z0.size
     offset = returns.sonar_offset_m
+    # Every ray starts from the ping's mean source depth; a return's own vertical
+    # offset from it (centimetres: a lever arm under pitch) moves its point with it.
     dz_source = float(offset[:, 2].mean())
     source = np.asarray(sonar, dtype=float) + np.array([0.0, 0.0, dz_source])
+    if not float(z0[0]) <= source[2]:
+        return err, h_s, h_p, h_a, ok
+    # The returns inverted (the start of the search, and which returns are usable).
+    deep_z, deep_c = _profile_rows(z0, c0, PROFILE_FLOOR_M)
+    r, z = _fastray.invert_nodes(
+        deep_z, deep_c, float(source[2]), returns.two_way_time_s, returns.elevation_rad
+    )
+    r, z = np.asarray(r, dtype=float), np.asarray(z, dtype=float)
+    ok = np.isfinite(r) & np.isfinite(z) & (r > 0.0) & (z > source[2] - 1e3)
+    if not ok.any():
+        return err, h_s, h_p, h_a, ok
     d0, ge, gn = (float(v) for v in plane)
     e0, n0 = returns.origin_m
     idx = np.flatnonzero(ok)
-    rng_m = inv.range_m[idx].copy()
+    q = idx.size
+    az = returns.heading_rad + returns.bearing_rad[idx]
+    sa, ca = np.sin(az), np.cos(az)
+    off = offset[idx]
+    off_down = off[:, 2] - dz_source
+    rng_m = r[idx]
     # Below the deepest point the rays may reach: the plane under the fan, with room.
-    beam = np.stack([inv.sin_az[idx], inv.cos_az[idx]])
-    far = source[:2, None] + offset[idx, :2].T + rng_m * beam
+    beam = np.stack([sa, ca])
+    far = source[:2, None] + off[:, :2].T + rng_m * beam
     plane_depth = d0 + ge * (far[0] - e0) + gn * (far[1] - n0)
-    floor = float(max(np.nanmax(inv.depth[idx]), np.nanmax(plane_depth), source[2])) + 50.0
-    ext = ssp.extended_to(floor + 1.0)
+    floor = float(max(np.nanmax(z[idx] + off_down), np.nanmax(plane_depth), source[2])) + 50.0
+    # Each return's Gauss–Newton on R, compiled: the point of the plane at R along its
+    # beam, seen through the eigenray from the mean source (a return's own vertical
+    # offset moves its target the other way) continued from the measured launch angle
+    # on the branch a bottom return takes (down and direct; launched up, one turn),
+    # the full search only where that ray does not reach it; the profile continued
+    # below the floor.
+    ext_z, ext_c = _profile_rows(z0, c0, floor + 1.0)
     w = np.array([1.0 / returns.sigma_time_s, 1.0 / returns.sigma_elevation_rad])
-    meas = np.stack([returns.two_way_time_s[idx], returns.elevation_rad[idx]], axis=1)
-    along = ge * inv.sin_az[idx] + gn * inv.cos_az[idx]
-    for it in range(n_iter + 1):
-
-        up, pred, dzs, g_z, g_r, d_speed, east, north = _plane_rays(
-            returns, model, source, plane, coefficients, idx, rng_m, ext, floor, dz_source
-        )
-        good = (up >= 0) & np.all(np.isfinite(pred), axis=1)
-        tangent = w * (g_r + along[:, None] * g_z)  # whitened ∂(τ̂, θ̂)/∂R along the plane
-        diff = w * (meas - pred)
-        tt = np.einsum("qi,qi->q", tangent, tangent)
-        good &= np.isfinite(tt) & (tt > 0.0)
-        if it == n_iter:
-            break
-        step = np.where(good, np.einsum("qi,qi->q", tangent, diff) / np.where(good, tt, 1.0), 0.0)
-        rng_m = np.maximum(rng_m + step, 1e-3)
+    hint_theta = returns.elevation_rad[idx]
+    launched_up = (hint_theta > 0.0).astype(np.int64)
+    along = ge * sa + gn * ca
+    good = np.empty(q, dtype=np.int64)
+    tangent, diff, g_z, dzs = (np.empty((q, 2)) for _ in range(4))
+    tt, east, north, rng_out = (np.empty(q) for _ in range(4))
+    d_speed = np.empty((q, 2, ext_z.size))
+    args = (
+        ext_z, ext_c, source, float(returns.heading_rad), floor, np.array([d0, ge, gn]),
+        np.array([float(e0), float(n0)]), w, float(returns.sigma_time_s),
+        float(returns.sigma_elevation_rad), int(n_iter), sa, ca, np.ascontiguousarray(off),
+        off_down, along, rng_m, hint_theta, returns.two_way_time_s[idx], launched_up,
+        np.abs(hint_theta), good, tangent, tt, diff, g_z, dzs, d_speed, east, north, rng_out,
+    )  # fmt: skip
+    run_rows(_fastray._plane_nearest_kernel, args, q)
+    good = good.astype(bool)
     # The unit normal of the curve, oriented so that moving the point down is positive.
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
     normal /= np.sqrt(np.where(good, tt, 1.0))[:, None]
@@ -367,23 +385,15 @@ def seabed_error(
     r_w = np.einsum("qi,qi->q", normal, diff)
     # d r_w / d q = -n̂ · W ∂(τ̂, θ̂)/∂q at the nearest point.
     n_gz = np.einsum("qi,qi->q", normal, w * g_z)  # per unit of target depth
-    d_target = np.zeros((idx.size, 3))  # ∂(plane depth at the point)/∂(d0, g_e, g_n)
+    d_target = np.empty((q, 3))  # ∂(plane depth at the point)/∂(d0, g_e, g_n)
     d_target[:, 0] = 1.0
     d_target[:, 1] = east - e0
     d_target[:, 2] = north - n0
-    hs = np.zeros((idx.size, 3))
+    hs = np.empty((q, 3))
     hs[:, 0] = -n_gz * ge
     hs[:, 1] = -n_gz * gn
     hs[:, 2] = -np.einsum("qi,qi->q", normal, w * dzs)
     hp = -n_gz[:, None] * d_target
-    if model.n_coefficients:
-        d_c = d_speed
-        if d_c.shape[2] > n_nodes:
-            d_c = np.concatenate(
-                [d_c[:, :, : n_nodes - 1], d_c[:, :, n_nodes - 1 :].sum(axis=2, keepdims=True)],
-                axis=2,
-            )
-        ha = -np.einsum("qi,qin->qn", normal * w, d_c) @ model.speed_jacobian()
     keep = idx[good]
     ok = np.zeros(m, bool)
     ok[keep] = True
@@ -392,6 +402,13 @@ def seabed_error(
     h_s[keep] = f[:, None] * hs[good]
     h_p[keep] = f[:, None] * hp[good]
     if model.n_coefficients:
+        d_c = d_speed[:, :2, :]
+        if d_c.shape[2] > n_nodes:  # the node added below the grid moves with the last one
+            d_c = np.concatenate(
+                [d_c[:, :, : n_nodes - 1], d_c[:, :, n_nodes - 1 :].sum(axis=2, keepdims=True)],
+                axis=2,
+            )
+        ha = -np.einsum("qi,qin->qn", normal * w, d_c) @ speed_jac
         h_a[keep] = f[:, None] * ha[good]
     return err, h_s, h_p, h_a, ok
 

@@ -338,3 +338,43 @@ def test_residual_free_of_the_error_in_variables_bias():
     size = {name: g[name] @ np.linalg.solve(h[name], g[name]) for name in g}
     assert size["distance"] < 12.8  # χ²₃ at 99.5 %
     assert size["inverted"] > 10.0 * 12.8
+
+
+def test_the_compiled_evaluation_is_the_step_by_step_one_bit_for_bit():
+    """seabed_error (the inversion from node arrays, each return's Gauss–Newton in one
+    compiled call) gives the residuals, Jacobians and active rows of the step-by-step numpy
+    evaluation it replaced (factors/_seabed_reference.py), bit for bit: noisy returns with
+    their own offsets, at the truth and at moved points, with the EOF model and a fixed
+    profile, with returns that cannot be inverted and rays that miss a steep plane."""
+    from graphslam.factors._seabed_reference import seabed_error_reference
+
+    truth = MODEL.profile(COEFF)
+    rng = np.random.default_rng(11)
+    ret = _fan(truth)
+    m = len(ret)
+    tau = ret.two_way_time_s + rng.normal(0.0, 2e-4, m)
+    tau[3] = 50.0  # leaves the column: not invertible
+    ret = dataclasses.replace(
+        ret,
+        two_way_time_s=tau,
+        elevation_rad=ret.elevation_rad + rng.normal(0.0, 5e-3, m),
+        sonar_offset_m=rng.normal(0.0, [2.0, 2.0, 0.05], (m, 3)),
+    )
+    fixed = SspModel.fixed(truth)
+    points = [
+        (MODEL, SONAR, PLANE, COEFF),
+        (MODEL, SONAR + [4.0, -3.0, 0.8], PLANE + [3.0, 0.004, -0.002], COEFF - 0.3),
+        (MODEL, SONAR, PLANE + [-150.0, 0.3, 0.1], COEFF),  # shallow and steep: rays miss
+        (fixed, SONAR + [1.0, 1.0, -0.5], PLANE, None),
+    ]
+    inactive = []
+    for model, sonar, plane, coeff in points:
+        for scale in (None, np.full(m, 0.7)):
+            got = seabed_error(ret, model, sonar, plane, coeff, scale_m=scale)
+            want = seabed_error_reference(ret, model, sonar, plane, coeff, scale_m=scale)
+            assert got[4].any()
+            inactive.append(int((~got[4]).sum()))
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_array_equal(g, w)
+    assert min(inactive) >= 1  # the return that cannot be inverted
+    assert max(inactive) > 3  # and, on the steep plane, rays that miss it

@@ -1236,8 +1236,10 @@ def eigenrays_table(
 #: The groups of kernels :func:`warm_up_kernels` can prepare, by the entry point that uses them:
 #: ``nearest`` (:func:`nearest_eigenray`), ``table`` (:func:`eigenrays_table`), ``fls``
 #: (one contact: ``measurement.fls_single`` and ``predict_fls``, the factor and the filters),
-#: ``fls_many`` (``measurement.fls_many``, the batch smoother) and ``invert`` (:func:`invert`
-#: and :func:`trace_to_time`, the seabed factor's inversion of bottom returns).
+#: ``fls_many`` (``measurement.fls_many``, the batch smoother, and the seabed factor's
+#: Gauss-Newton :func:`_plane_nearest_kernel`) and ``invert`` (:func:`invert`,
+#: :func:`invert_nodes` and :func:`trace_to_time`, the seabed factor's inversion of bottom
+#: returns).
 KERNEL_GROUPS = ("nearest", "table", "fls", "fls_many", "invert")
 #: The groups the estimators call (the eigenray API's ``nearest`` and ``table`` are not among them).
 ESTIMATOR_KERNELS = ("fls", "fls_many", "invert")
@@ -1332,9 +1334,21 @@ def warm_up_kernels(groups=KERNEL_GROUPS) -> WarmUp:
             ints.copy(), np.empty((1, 3)), np.empty((1, 3, 3)), np.empty((1, 3, 3)),
             np.zeros((1, 3, ssp.n_nodes)), 0, 1,
         )
+        # The seabed factor's Gauss-Newton (factors.seabed.seabed_error), as it calls it.
+        z, c, f = np.array(ssp.depth_m, float), np.array(ssp.speed_mps, float), np.empty((1, 2))
+        _plane_nearest_kernel(
+            z, c, np.array([0.0, 0.0, 20.0]), 0.0, 95.0, np.array([90.0, 0.0, 0.0]),
+            np.zeros(2), np.array([1e3, 1e2]), 1e-3, 1e-2, 2, zero.copy(), one.copy(),
+            np.zeros((1, 3)), zero.copy(), zero.copy(), np.array([300.0]), np.array([-0.3]),
+            np.array([0.4]), ints.copy(), np.array([0.3]), ints.copy(), f, one.copy(),
+            f.copy(), f.copy(), f.copy(), np.empty((1, 2, ssp.n_nodes)), zero.copy(),
+            zero.copy(), zero.copy(), 0, 1,
+        )
     if "invert" in groups:
         invert(ssp, source_depth_m=20.0, two_way_time_s=np.array([0.2]),
                elevation_rad=np.array([-0.5]))
+        invert_nodes(np.array(ssp.depth_m, float), np.array(ssp.speed_mps, float), 20.0,
+                     np.array([0.2]), np.array([-0.5]))
     hits, misses = cache_counts()
     return WarmUp(time.perf_counter() - t0, misses - misses0, hits - hits0)
 
@@ -1706,3 +1720,124 @@ def invert(
     medium = _Medium.build(ssp, source_depth_m, reflect_surface)
     r, z, _, _ = _walk_time(medium, elevation_rad, 0.5 * np.asarray(two_way_time_s, dtype=float))
     return r, z
+
+
+def invert_nodes(depth_m, speed_mps, source_depth_m: float, two_way_time_s, elevation_rad):
+    """:func:`invert` on a profile given by its node arrays, without building one: (range, depth).
+
+    The same medium (the nodes with the source inserted, speeds by
+    ``np.interp`` as :meth:`SoundSpeedProfile.with_nodes` makes them) and the
+    same walk, so the same numbers, without the profile objects and their
+    validation per call (the seabed factor inverts its returns at every
+    evaluation). The caller guarantees what :func:`invert` checks: valid
+    nodes (``depth_m`` increasing float64) and a source within them; no
+    surface reflection.
+    """
+    zs = float(source_depth_m)
+    z = np.union1d(depth_m, [zs])
+    c = np.interp(z, depth_m, speed_mps)
+    # Read-only, as a profile's nodes are: the walk kernel's signature of invert(),
+    # not a second one compiled for writable arrays.
+    z.setflags(write=False)
+    c.setflags(write=False)
+    medium = _Medium(z=z, c=c, source_node=int(np.searchsorted(z, zs)))
+    r, z, _, _ = _walk_time(medium, elevation_rad, 0.5 * np.asarray(two_way_time_s, dtype=float))
+    return r, z
+
+
+# ---------------------------------------------------------------------------
+# the seabed factor's search: each bottom return's nearest point of a plane
+# ---------------------------------------------------------------------------
+
+
+@njit(**_JIT)
+def _plane_nearest_kernel(
+    z0, c0, source, heading, floor, plane, origin, w, s_tau, s_theta, n_iter, sin_az, cos_az,
+    offset, off_down, along, range0, hint_theta, hint_tau, launched_up, theta0, good_out,
+    tangent_out, tt_out, diff_out, g_z_out, d_zs_out, d_speed_out, east_out, north_out,
+    range_out, start, stop,
+):  # fmt: skip
+    """The Gauss–Newton of :func:`graphslam.factors.seabed.seabed_error` for returns
+    ``start`` to ``stop``, in compiled code (GIL released: threads may share the arrays).
+
+    Return ``i``'s point of the plane (d0, g_e, g_n) = ``plane`` about ``origin`` at
+    horizontal range R along its beam (``sin_az``, ``cos_az``) from the sonar
+    ``source`` (east, north, depth) plus its ``offset`` (east, north) is seen
+    through the eigenray :func:`_fls_tracked` continues from the measured launch
+    angle ``theta0`` on the branch ``launched_up`` (a row outside the profile, as
+    :func:`~graphslam.acoustics.measurement.fls_many` refuses it, has none);
+    ``n_iter`` Gauss–Newton steps on R from ``range0`` toward the measured
+    (``hint_tau``, ``hint_theta``) in the whitening ``w`` (2,), then the curve's
+    values at the last R: ``good`` (1: an eigenray and a finite, non-zero tangent),
+    the whitened tangent ∂(τ̂, θ̂)/∂R along the plane, its squared norm, the
+    whitened difference measured − predicted, ∂(τ̂, θ̂)/∂(target depth), ∂/∂(source
+    depth), ∂/∂(node speeds) (zero outside the profile), the point's east and
+    north and R. The arithmetic, operation for operation, of the numpy steps it
+    replaces (``factors/_seabed_reference.py``), so the same numbers.
+    """
+    n0 = z0.size
+    top, end = z0[0], z0[n0 - 1]
+    sz = source[2]
+    sonar = np.zeros(3)
+    sonar[2] = sz
+    contact = np.empty(3)
+    d0, ge, gn = plane[0], plane[1], plane[2]
+    oe, on = origin[0], origin[1]
+    w0, w1 = w[0], w[1]
+    for i in range(start, stop):
+        sa, ca = sin_az[i], cos_az[i]
+        rng = range0[i]
+        for it in range(n_iter + 1):
+            # The ray from the mean source: a return's own vertical offset moves its
+            # target the other way.
+            east = source[0] + offset[i, 0] + rng * sa
+            north = source[1] + offset[i, 1] + rng * ca
+            target = d0 + ge * (east - oe) + gn * (north - on) - off_down[i]
+            contact[0] = rng * sa
+            contact[1] = rng * ca
+            contact[2] = floor if target > floor else target
+            cz = contact[2]
+            r = math.hypot(contact[0], contact[1])
+            up = -2
+            p0 = p1 = gz0 = gz1 = dzs0 = dzs1 = gr0 = gr1 = np.nan
+            if (top <= sz) and (sz <= floor) and (floor <= end) and (top <= cz) and (
+                cz <= floor
+            ) and (r > 0.0):
+                _, up, _, m, ds, dc, dv = _fls_tracked(
+                    z0, c0, sonar, heading, contact, floor, hint_theta[i], hint_tau[i], s_tau,
+                    s_theta, 4, theta0[i], launched_up[i], launched_up[i],
+                )  # fmt: skip
+                p0, p1 = m[0], m[1]
+                gz0, gz1 = dc[0, 2], dc[1, 2]
+                dzs0, dzs1 = ds[0, 2], ds[1, 2]
+                gr0 = dc[0, 0] * sa + dc[0, 1] * ca
+                gr1 = dc[1, 0] * sa + dc[1, 1] * ca
+                d_speed_out[i, 0, :] = dv[0, :]
+                d_speed_out[i, 1, :] = dv[1, :]
+            else:
+                d_speed_out[i, :, :] = 0.0
+            good = (up >= 0) and np.isfinite(p0) and np.isfinite(p1)
+            t0 = w0 * (gr0 + along[i] * gz0)  # whitened ∂(τ̂, θ̂)/∂R along the plane
+            t1 = w1 * (gr1 + along[i] * gz1)
+            f0 = w0 * (hint_tau[i] - p0)
+            f1 = w1 * (hint_theta[i] - p1)
+            tt = t0 * t0 + t1 * t1
+            good = good and np.isfinite(tt) and tt > 0.0
+            if it == n_iter:
+                break
+            step = (t0 * f0 + t1 * f1) / tt if good else 0.0
+            moved = rng + step
+            rng = 1e-3 if moved < 1e-3 else moved
+        good_out[i] = 1 if good else 0
+        tangent_out[i, 0] = t0
+        tangent_out[i, 1] = t1
+        tt_out[i] = tt
+        diff_out[i, 0] = f0
+        diff_out[i, 1] = f1
+        g_z_out[i, 0] = gz0
+        g_z_out[i, 1] = gz1
+        d_zs_out[i, 0] = dzs0
+        d_zs_out[i, 1] = dzs1
+        east_out[i] = east
+        north_out[i] = north
+        range_out[i] = rng

@@ -491,13 +491,6 @@ def fls_many(
                   sigma_time_s, sigma_elevation_rad)
     ]  # fmt: skip
     heading, bottom, hint_theta, hint_tau, s_tau, s_theta = columns
-    top = z_all[profile, 0]
-    end = z_all[profile, n_nodes[profile] - 1]
-    r = np.hypot(contact[:, 0] - sonar[:, 0], contact[:, 1] - sonar[:, 1])
-    sz, cz = sonar[:, 2], contact[:, 2]
-    with np.errstate(invalid="ignore"):
-        ok = (top <= sz) & (sz <= bottom) & (bottom <= end) & (top <= cz) & (cz <= bottom)
-        ok &= r > 0.0
     if track is None:
         up0, nt0, theta0 = np.full(n, -1), np.zeros(n), np.full(n, np.nan)
     else:
@@ -505,12 +498,59 @@ def fls_many(
     up0 = np.array(np.broadcast_to(up0, (n,)), dtype=np.int64)
     nt0 = np.array(np.broadcast_to(nt0, (n,)), dtype=np.int64)
     theta0 = np.array(np.broadcast_to(theta0, (n,)), dtype=float)
+    return fls_rows(
+        z_all, c_all, n_nodes, profile, sonar, heading, contact, bottom, hint_theta, hint_tau,
+        s_tau, s_theta, theta0, up0, nt0,
+    )  # fmt: skip
+
+
+def fls_rows(
+    z_all, c_all, n_nodes, profile, sonar, heading, contact, bottom, hint_theta, hint_tau,
+    s_tau, s_theta, theta0, up0, nt0,
+):  # fmt: skip
+    """:func:`fls_many` for callers that hold its arrays already, with no conversion.
+
+    The same rows, the same results, for arguments in the kernel's form:
+    C-contiguous, writable float64 arrays (int64 for ``n_nodes``, ``profile``,
+    ``up0``, ``nt0``), one row per contact (``sonar`` and ``contact`` (N, 3),
+    every other column (N,), no scalars) and the track spelled out (``theta0``
+    NaN and ``up0`` -1 where there is none). :func:`fls_many` converts and
+    broadcasts its arguments, then comes here; a caller evaluating the same
+    few dozen rays again and again can keep them in this form and save that
+    (a few hundred µs a call against ~8 µs a ray). When every row is valid (the usual
+    case) the kernel writes the outputs directly, without taking the rows
+    apart and putting them back.
+    """
+    n = sonar.shape[0]
+    top = z_all[profile, 0]
+    end = z_all[profile, n_nodes[profile] - 1]
+    r = np.hypot(contact[:, 0] - sonar[:, 0], contact[:, 1] - sonar[:, 1])
+    sz, cz = sonar[:, 2], contact[:, 2]
+    with np.errstate(invalid="ignore"):
+        ok = (top <= sz) & (sz <= bottom) & (bottom <= end) & (top <= cz) & (cz <= bottom)
+        ok &= r > 0.0
+    width = z_all.shape[1]
+    if ok.all():
+        out = (
+            np.empty(n, dtype=np.int64),
+            np.empty(n, dtype=np.int64),
+            np.empty((n, 3)),
+            np.empty((n, 3, 3)),
+            np.empty((n, 3, 3)),
+            np.zeros((n, 3, width)),
+        )
+        args = (
+            z_all, c_all, n_nodes, profile, sonar, heading, contact, bottom, hint_theta,
+            hint_tau, s_tau, s_theta, 4, theta0, up0, nt0, *out,
+        )  # fmt: skip
+        run_rows(_fastray._fls_many_kernel, args, n)
+        return out
     up = np.full(n, -2, dtype=np.int64)
     turns = np.full(n, -1, dtype=np.int64)
     meas = np.full((n, 3), np.nan)
     d_sonar = np.full((n, 3, 3), np.nan)
     d_contact = np.full((n, 3, 3), np.nan)
-    d_speed = np.zeros((n, 3, z_all.shape[1]))
+    d_speed = np.zeros((n, 3, width))
     rows = np.flatnonzero(ok)
     if rows.size:
         out = (
@@ -519,26 +559,38 @@ def fls_many(
             np.empty((rows.size, 3)),
             np.empty((rows.size, 3, 3)),
             np.empty((rows.size, 3, 3)),
-            np.zeros((rows.size, 3, z_all.shape[1])),
+            np.zeros((rows.size, 3, width)),
         )
         args = (
             z_all, c_all, n_nodes, profile[rows], sonar[rows], heading[rows], contact[rows],
             bottom[rows], hint_theta[rows], hint_tau[rows], s_tau[rows], s_theta[rows], 4,
             theta0[rows], up0[rows], nt0[rows], *out,
         )  # fmt: skip
-        # The kernel releases the GIL: one slice of the rows per CPU, this thread
-        # tracing the first.
-        n_jobs = max(1, min(_threads(), rows.size // MIN_ROWS_PER_THREAD))
-        cuts = np.linspace(0, rows.size, n_jobs + 1).astype(int)
-        jobs = list(zip(cuts[:-1], cuts[1:], strict=True))
-        pool = _thread_pool() if len(jobs) > 1 else None
-        others = [pool.submit(_fastray._fls_many_kernel, *args, a, b) for a, b in jobs[1:]]
-        _fastray._fls_many_kernel(*args, *jobs[0])
-        for done in others:
-            done.result()
+        run_rows(_fastray._fls_many_kernel, args, rows.size)
         for full, part in zip((up, turns, meas, d_sonar, d_contact, d_speed), out, strict=True):
             full[rows] = part
     return up, turns, meas, d_sonar, d_contact, d_speed
+
+
+def run_rows(kernel, args, n_rows: int) -> None:
+    """``kernel(*args, start, stop)`` over rows 0 to ``n_rows``, spread over the CPUs.
+
+    For the compiled row kernels that release the GIL and write row ``i`` of
+    their outputs only (:func:`~graphslam.acoustics._fastray._fls_many_kernel`,
+    the seabed factor's): one slice of the rows per CPU, at least
+    :data:`MIN_ROWS_PER_THREAD` each, this thread running the first.
+    """
+    n_jobs = max(1, min(_threads(), n_rows // MIN_ROWS_PER_THREAD))
+    if n_jobs == 1:
+        kernel(*args, 0, n_rows)
+        return
+    cuts = np.linspace(0, n_rows, n_jobs + 1).astype(int)
+    jobs = list(zip(cuts[:-1], cuts[1:], strict=True))
+    pool = _thread_pool()
+    others = [pool.submit(kernel, *args, a, b) for a, b in jobs[1:]]
+    kernel(*args, *jobs[0])
+    for done in others:
+        done.result()
 
 
 def predict_fls_single(
