@@ -146,6 +146,41 @@ def test_a_rebuild_keeps_the_frozen_factors(log, batch, monkeypatch):
         assert np.all(np.abs(getattr(est, field) - getattr(batch, field)) <= tol * sig), field
 
 
+def test_a_fixed_lag_rebuild_starts_from_its_window(log, monkeypatch):
+    """A failed fixed-lag update (injected at ping 10 of a 3 s window) rebuilds a fresh
+    QR smoother from its window as it stood before the update (the marginals of what
+    left included), not from every factor of the mission: the rebuilt graph is a few
+    pings' worth and the run ends near where the run that did not fail ends: the
+    fresh smoother relinearizes the window's factors at the current estimate, which
+    moved the positions by up to 0.13 sigma and the contacts' depth by 0.72 sigma (2.5
+    cm) here (limits 0.2 and 1 sigma). Rebuilt from every factor as it came, a 2-hour
+    transit's fixed lag spent 4-8 s on that ping and ended 2.5 km off
+    (docs/performance.md)."""
+    from graphslam.backend import online as online_module
+
+    cfg = CONFIG.with_options(fixed_lag_s=3.0, **{"isam2.factorization": "CHOLESKY"})
+    smooth = smooth_online(log, cfg)
+    real, calls = online_module._RecoveringSolver._apply, []
+
+    def failing(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 11:  # one call per ping: ping 10
+            raise RuntimeError("Indeterminate linear system (injected)")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(online_module._RecoveringSolver, "_apply", failing)
+    est = smooth_online(log, cfg)
+    (rec,) = est.info["recoveries"]
+    assert (rec["ping"], rec["remedy"]) == (10, "qr-rebuild")
+    assert rec["rebuilt_from_factors"] < 60, rec["rebuilt_from_factors"]
+    for field, cov, tol in (
+        ("position_m", "position_cov_m2", 0.2),
+        ("contact_m", "contact_cov_m2", 1.0),
+    ):
+        sig = np.sqrt(np.einsum("kii->ki", getattr(smooth, cov)))
+        assert np.all(np.abs(getattr(est, field) - getattr(smooth, field)) <= tol * sig), field
+
+
 def test_seabed_factors_frozen_at_once_keep_online_as_close_to_batch(log, online, batch):
     """``isam2.seabed_freeze_after_s`` (0 s by default): each seabed factor is frozen at
     the update after the one that added it, so no later relinearization of its pose or

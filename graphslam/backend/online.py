@@ -162,11 +162,15 @@ class _RecoveringSolver:
 
     After a failed update iSAM2 keeps the bad factors and keeps failing,
     while a fresh solver fed the same data succeeds (DESIGN.md, GTSAM facts).
-    So every accepted factor is also kept here, and a failure (a GTSAM
-    ``RuntimeError`` such as "Indeterminate linear system", or a non-finite
-    estimate) rebuilds a fresh solver from them with the next remedy that
-    works: QR factorization if it was Cholesky ("qr-rebuild"), then weak
-    priors on the failing ping's new variables ("weak-prior"), then on every
+    So the solver's factor list as it stood before each update is kept here
+    (plain iSAM2: a copy by index, kept up to date; the fixed lag, whose
+    marginalization rewrites its list: a copy taken before the update, its
+    marginals included), and a failure (a GTSAM ``RuntimeError`` such as
+    "Indeterminate linear system", or a non-finite estimate) rebuilds a
+    fresh solver from it — frozen factors as frozen, the fixed lag's window
+    as it was — with the next remedy that works: QR factorization if it was
+    Cholesky ("qr-rebuild"), then weak priors on the failing ping's new
+    variables ("weak-prior"), then on every
     variable ("weak-prior-all"), and last without the ping's factors, its
     new variables held by weak priors ("drop-ping": a measurement that makes
     the problem unsolvable is left out). The remedy stays in force (QR, the
@@ -183,10 +187,9 @@ class _RecoveringSolver:
         # What a rebuild starts from. Plain iSAM2: the solver's own factor list, index by
         # index (None where removed), frozen factors as frozen, so a rebuild keeps them
         # (and keeps relinearizations cheap for the rest of the run). The fixed lag's
-        # marginalization changes its list behind our back: every accepted factor, as it
-        # came.
+        # marginalization changes its list behind our back (and reuses free slots): a
+        # copy of its window's factors is taken before each update instead.
         self.mirror: list | None = [] if config.fixed_lag_s is None else None
-        self.accepted = gtsam.NonlinearFactorGraph() if self.mirror is None else None
         self.stamps: dict[int, float] = {}  # fixed-lag: last time each key was touched
         self.recoveries: list[dict] = []
         # Plain iSAM2 with ``isam2.freeze_after_s``: the solver's indices of each
@@ -269,36 +272,25 @@ class _RecoveringSolver:
             for _, linear, _ in swaps:
                 full.add(linear)
         remove = [old for old, _, _ in swaps]
+        # The fixed lag's window before the update (~50 us per 5,000 factors).
+        before = None if self.mirror is not None else gtsam.NonlinearFactorGraph(self._factors())
         try:
             estimate = self._apply(full, values, stamps, check, remove)
         except (RuntimeError, ValueError) as exc:  # ValueError: a factor refused them
             estimate, graph, new_indices = self._recover(
-                k, graph, values, stamps, known, exc, swaps, remove
+                k, graph, values, stamps, known, exc, swaps, remove, before
             )
-            if self.mirror is None:
-                # The fixed lag's fresh solver holds every factor as it came: nothing
-                # is frozen any more.
-                self.live.clear()
-                self.live_seabed.clear()
-                self.frozen.clear()
-                self.stale.clear()
-                self.a_keys.clear()
-                self.a_seen.clear()
-                self.pending_settled.clear()
-            else:
-                self._register(graph, values, swaps, new_indices, time_s)
         else:
-            if self.mirror is None:
-                self.accepted.push_back(graph)
-            else:
+            new_indices = self.new_indices
+            if self.mirror is not None:
                 for idx in remove:
                     self.mirror[idx] = None
-                for i, idx in enumerate(self.new_indices):
+                for i, idx in enumerate(new_indices):
                     self.mirror.extend([None] * (idx + 1 - len(self.mirror)))
                     self.mirror[idx] = full.at(i)
-            self._register(graph, values, swaps, self.new_indices, time_s)
-            if self.config.fixed_lag_s is not None:
-                self._forget_marginalized()
+        self._register(graph, values, swaps, new_indices, time_s)
+        if self.config.fixed_lag_s is not None:
+            self._forget_marginalized()
         self.stamps.update(stamps)
         return estimate
 
@@ -476,17 +468,37 @@ class _RecoveringSolver:
                 return True
         return False
 
-    def _recover(self, k, graph, values, stamps, known, first: Exception, swaps, remove):
+    def _recover(self, k, graph, values, stamps, known, first, swaps, remove, before=None):
         """A fresh solver that takes ping ``k``'s update, by the first remedy that works.
 
-        Plain iSAM2's fresh solver starts from the failed one's factor list before the
-        update (frozen factors as frozen), less ``remove``, then the weak priors, the
-        ping's factors and the swaps' linear factors; the fixed lag's from every accepted
-        factor as it came, the ping's and the priors. Returns the estimate, the ping's
-        factors it kept and the new indices of those and of the swaps (iSAM2).
+        It starts from the failed solver's factor list as it stood before the update
+        (plain iSAM2: :attr:`mirror`; the fixed lag: ``before``, its window with the
+        marginals of what left), less ``remove``, then the weak priors, the ping's
+        factors and the swaps' linear factors, its variables at their current estimate
+        (the fixed lag: only the window's). Returns the estimate, the ping's factors it
+        kept and the new indices of those and of the swaps.
         """
-        init = gtsam.Values(known())
-        init.insert(values)
+        current = known()
+        listed = self.mirror
+        if listed is None:
+            listed = [before.at(i) if before.exists(i) else None for i in range(before.size())]
+        base, new_of, gone = gtsam.NonlinearFactorGraph(), {}, set(remove)
+        for idx, factor in enumerate(listed):
+            if factor is not None and idx not in gone:
+                new_of[idx] = base.size()
+                base.add(factor)
+        all_stamps = {**self.stamps, **stamps}
+        if self.mirror is not None:
+            init = gtsam.Values(current)
+            init.insert(values)
+        else:
+            keys = {int(key) for key in base.keyVector()} | {int(key) for key in graph.keyVector()}
+            for _, linear, _ in swaps:
+                keys.update(int(key) for key in linear.keys())
+            init = gtsam.Values()
+            for key in sorted(keys):
+                init.insert(key, (values if values.exists(key) else current).atVector(key))
+            all_stamps = {key: t for key, t in all_stamps.items() if key in keys}
         remedies = []
         if self.factorization != "QR":
             remedies.append(("qr-rebuild", []))
@@ -497,16 +509,6 @@ class _RecoveringSolver:
         remedies.append(("drop-ping", list(values.keys())))
         error = _error_text(first)
         log_.warning("ping %d: the %s update failed: %s", k, self.factorization, error)
-        all_stamps = {**self.stamps, **stamps}
-        base, new_of = gtsam.NonlinearFactorGraph(), {}
-        if self.mirror is None:
-            base.push_back(self.accepted)
-        else:
-            gone = set(remove)
-            for idx, factor in enumerate(self.mirror):
-                if factor is not None and idx not in gone:
-                    new_of[idx] = base.size()
-                    base.add(factor)
         for remedy, prior_keys in remedies:
             self.factorization = "QR"
             self._start()
@@ -515,22 +517,17 @@ class _RecoveringSolver:
             full = gtsam.NonlinearFactorGraph(base)
             full.push_back(priors)
             full.push_back(kept)
-            if self.mirror is not None:
-                for _, linear, _ in swaps:
-                    full.add(linear)
+            for _, linear, _ in swaps:
+                full.add(linear)
             try:
                 estimate = self._apply(full, init, all_stamps, list(init.keys()))
             except (RuntimeError, ValueError) as exc:
                 log_.warning("ping %d: remedy %s failed too: %s", k, remedy, _error_text(exc))
                 continue
-            new_indices = []
-            if self.mirror is None:
-                self.accepted.push_back(kept)
-                self.accepted.push_back(priors)
-            else:
+            if self.mirror is not None:
                 self.mirror = [full.at(i) for i in range(full.size())]
-                self._reindex(new_of)
-                new_indices = self.new_indices[base.size() + priors.size():]
+            self._reindex(new_of)
+            new_indices = self.new_indices[base.size() + priors.size():]
             self.recoveries.append(
                 {
                     "ping": int(k),
@@ -539,6 +536,7 @@ class _RecoveringSolver:
                     "factorization": self.factorization,
                     "n_weak_priors": len(prior_keys),
                     "dropped_factors": graph.size() - kept.size(),
+                    "rebuilt_from_factors": full.size(),
                 }
             )
             log_.warning(
