@@ -110,6 +110,21 @@ def test_frozen_factors_keep_online_as_close_to_batch(log, online, batch):
         assert np.all(np.abs(getattr(frozen, field) - getattr(batch, field)) <= tol * sig), field
 
 
+def _fail_update_at_ping(monkeypatch, ping):
+    """The online solver's update raises once, at ``ping`` (one update per ping)."""
+    from graphslam.backend import online as online_module
+
+    real, calls = online_module._RecoveringSolver._apply, []
+
+    def failing(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == ping + 1:
+            raise RuntimeError("Indeterminate linear system (injected)")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(online_module._RecoveringSolver, "_apply", failing)
+
+
 def test_a_rebuild_keeps_the_frozen_factors(log, batch, monkeypatch):
     """A failed update (injected at ping 10 of a CHOLESKY run, after the factors of
     pings 0-7 are frozen) rebuilds a fresh QR solver from the failed one's own factor
@@ -117,21 +132,11 @@ def test_a_rebuild_keeps_the_frozen_factors(log, batch, monkeypatch):
     frozen in its turn, as in the run that did not fail (the same count), so the rest
     of the run keeps its cheap relinearizations; the estimate stays within
     :func:`test_online_and_batch_agree`'s tolerances."""
-    from graphslam.backend import online as online_module
-
     cfg = CONFIG.with_options(
         **{"isam2.freeze_after_s": 3.0, "isam2.factorization": "CHOLESKY"}
     )
     smooth = smooth_online(log, cfg)
-    real, calls = online_module._RecoveringSolver._apply, []
-
-    def failing(self, *args, **kwargs):
-        calls.append(1)
-        if len(calls) == 11:  # one call per ping: ping 10
-            raise RuntimeError("Indeterminate linear system (injected)")
-        return real(self, *args, **kwargs)
-
-    monkeypatch.setattr(online_module._RecoveringSolver, "_apply", failing)
+    _fail_update_at_ping(monkeypatch, 10)
     est = smooth_online(log, cfg)
     (rec,) = est.info["recoveries"]
     assert (rec["ping"], rec["remedy"], est.info["factorization"]) == (10, "qr-rebuild", "QR")
@@ -156,19 +161,9 @@ def test_a_fixed_lag_rebuild_starts_from_its_window(log, monkeypatch):
     cm) here (limits 0.2 and 1 sigma). Rebuilt from every factor as it came, a 2-hour
     transit's fixed lag spent 4-8 s on that ping and ended 2.5 km off
     (docs/performance.md)."""
-    from graphslam.backend import online as online_module
-
     cfg = CONFIG.with_options(fixed_lag_s=3.0, **{"isam2.factorization": "CHOLESKY"})
     smooth = smooth_online(log, cfg)
-    real, calls = online_module._RecoveringSolver._apply, []
-
-    def failing(self, *args, **kwargs):
-        calls.append(1)
-        if len(calls) == 11:  # one call per ping: ping 10
-            raise RuntimeError("Indeterminate linear system (injected)")
-        return real(self, *args, **kwargs)
-
-    monkeypatch.setattr(online_module._RecoveringSolver, "_apply", failing)
+    _fail_update_at_ping(monkeypatch, 10)
     est = smooth_online(log, cfg)
     (rec,) = est.info["recoveries"]
     assert (rec["ping"], rec["remedy"]) == (10, "qr-rebuild")

@@ -427,6 +427,21 @@ def truth_values(builder: GraphBuilder, log: MissionLog, values: gtsam.Values, t
 # ---------------------------------------------------------------------------
 
 
+def _jacobian_blocks(factor, values: gtsam.Values):
+    """A GTSAM factor's whitened linearization at ``values``: its keys, one Jacobian block
+    per key (in the key order) and the right-hand side."""
+    lin = factor.linearize(values)
+    if not isinstance(lin, gtsam.JacobianFactor):
+        lin = gtsam.JacobianFactor(lin)
+    mat, rhs = lin.jacobian()
+    keys, blocks, col = list(lin.keys()), [], 0
+    for key in keys:
+        dim = values.atVector(key).size
+        blocks.append(mat[:, col : col + dim])
+        col += dim
+    return keys, blocks, rhs
+
+
 def _term_at(term, values: gtsam.Values):
     """An acoustic term evaluated at ``values``: ``(keys, error, [H per key], ok)``."""
     keys = list(term.keys)
@@ -557,14 +572,7 @@ def whitened_system(
         factor = rest.at(i)
         if factor is None:
             continue
-        lin = factor.linearize(truth)
-        if not isinstance(lin, gtsam.JacobianFactor):
-            lin = gtsam.JacobianFactor(lin)
-        mat, _ = lin.jacobian()
-        keys, blocks, col = list(lin.keys()), [], 0
-        for key in keys:
-            blocks.append(mat[:, col : col + dims[key]])
-            col += dims[key]
+        keys, blocks, _ = _jacobian_blocks(factor, truth)
         if _group_name(factor) in SEABED_GROUPS:
             where = [j for j, k in enumerate(keys) if gtsam.Symbol(k).chr() == chr_s]
             patch = int(gtsam.Symbol(keys[where[0]]).index())
@@ -574,7 +582,7 @@ def whitened_system(
             d0 = hp[:, 0]
             safe = np.where(d0 != 0.0, d0, 1.0)
             e0, n0 = origin_of[patch]
-            seabed_rows.append(row0 + np.arange(mat.shape[0]))
+            seabed_rows.append(row0 + np.arange(blocks[0].shape[0]))
             d0s.append(d0)
             easts.append(np.where(d0 != 0.0, e0 + hp[:, 1] / safe, e0))
             norths.append(np.where(d0 != 0.0, n0 + hp[:, 2] / safe, n0))
@@ -1013,16 +1021,8 @@ def truth_pull(log_with_truth: MissionLog, config: SmootherConfig | None = None)
         factor = rest.at(i)
         if factor is None:
             continue
-        lin = factor.linearize(truth)
-        if not isinstance(lin, gtsam.JacobianFactor):
-            lin = gtsam.JacobianFactor(lin)
-        mat, rhs = lin.jacobian()
-        blocks, col = [], 0
-        for key in lin.keys():
-            dim = truth.atVector(key).size
-            blocks.append(mat[:, col : col + dim])
-            col += dim
-        add(_group_name(factor), list(lin.keys()), blocks, rhs)
+        keys, blocks, rhs = _jacobian_blocks(factor, truth)
+        add(_group_name(factor), keys, blocks, rhs)
     for term in terms:
         keys, err, jacs, ok = _term_at(term, truth)
         if not ok:
