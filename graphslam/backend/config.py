@@ -227,7 +227,7 @@ class Isam2Config:
         a variable they touch no longer traces their rays again — without
         it every relinearization of the EOF coefficients re-traced every
         factor of the mission. None keeps every factor nonlinear; the
-        fixed lag marginalizes instead [60.0, the fixed lag's window].
+        fixed lag marginalizes instead [60.0].
     refresh_per_update : int
         A frozen factor whose EOF coefficients have moved past their
         relinearization threshold since it was frozen is linearized again

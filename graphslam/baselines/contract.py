@@ -77,17 +77,23 @@ class Smoother:
         return smooth_online(log, self.config, progress=progress)
 
 
-FIXED_LAG_S = 60.0  # default window of the "fixed-lag" method (s)
+#: Default window of the "fixed-lag" method (s). 240 s, longer than most SSP epochs from the
+#: velocimeter: with 60 s the window marginalized an epoch's poses before its profile had
+#: converged, and the 2-hour transit's estimate left the truth (4.6 km off at the end; 94 m
+#: with 240 s); on seed-5.2-revisit seeds 1, 5, 6, 7 the profile and contact depths came to
+#: plain iSAM2's (docs/performance.md), p99 37 ms.
+FIXED_LAG_S = 240.0
 
 
 class FixedLagSmoother(Smoother):
-    """iSAM2 over a sliding window (``fixed_lag_s``, default :data:`FIXED_LAG_S` = 60 s).
+    """iSAM2 over a sliding window (``fixed_lag_s``, default :data:`FIXED_LAG_S` = 240 s).
 
-    Poses and biases older than the window are marginalized; a contact seen
-    again after its variable left starts again as a new variable, so a
-    revisit does not close the loop (the full smoother does). Its reported
-    covariances are consistent for what stays in the window; a pose's are
-    those it had when it left.
+    Poses and biases older than the window are marginalized; the map
+    (contacts, seabed patches, SSP epochs) stays for ``fixed_lag_map_s``
+    after its last factor, so a revisit within that time closes the loop; a
+    contact seen again after its variable left starts again as a new
+    variable. Its reported covariances are consistent for what stays in the
+    window; a pose's are those it had when it left.
     """
 
     name = "fixed-lag"
