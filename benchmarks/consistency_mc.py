@@ -68,6 +68,7 @@ def _errors(log, est) -> dict:
         "contact_depth_sigma_m": depth_sigma,
         "position_rmse_m": m["position_rmse_m"],
         "contact_depth_rmse_m": m["contact_depth_rmse_m"],
+        "ssp_rms_mps": m.get("ssp_rms_mps", float("nan")),
     }
 
 
@@ -106,6 +107,11 @@ def summarize(runs: list[dict], name: str) -> dict:
             if contacts.size
             else None
         ),
+        # Root mean square over the seeds of each seed's RMSE (the accuracy tables' figure).
+        "rms_over_seeds": {
+            k: float(np.sqrt(np.nanmean(np.square([r[k] for r in rows]))))
+            for k in ("position_rmse_m", "contact_depth_rmse_m", "ssp_rms_mps")
+        },
         "run_time_per_ping_s": float(
             np.mean([r["run_time_s"] / run["n_pings"] for r, run in zip(rows, runs, strict=True)])
         ),

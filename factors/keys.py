@@ -14,6 +14,6 @@ the sonar's bearing (0.05° against 0.3°), so headings enter the acoustic
 factor as known quantities and every variable lives in a vector space.
 """
 
-from gtsam.symbol_shorthand import A, B, L, S, X
+from gtsam.symbol_shorthand import A, B, G, L, S, X
 
-__all__ = ["A", "B", "L", "S", "X"]
+__all__ = ["A", "B", "G", "L", "S", "X"]

@@ -55,6 +55,7 @@ from graphslam.acoustics.model import SspModel
 from graphslam.acoustics.ssp import PROFILE_FLOOR_M
 from graphslam.factors.acoustic import FactorStats, LastPoint
 from graphslam.factors.keys import A, L, S, X
+from graphslam.factors.seabed_field import FieldSupport, field_key
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -277,8 +278,14 @@ def seabed_error(
     *,
     scale_m=None,
     n_iter: int = 2,
+    origins_m=None,
 ):
     """Residuals of the returns against the plane, and Jacobians by sonar, plane and coefficients.
+
+    ``plane`` is one plane (3,) about ``returns.origin_m``, or one per return
+    (m, 3) about ``origins_m`` (m, 2): the local plane of each return's
+    triangle of the seabed field (:class:`SeabedField`); ``H_plane``'s rows
+    are then by each return's own plane.
 
     Each return's residual is its distance in measurement space from what the
     plane predicts: the point of the plane along the return's beam (its
@@ -336,10 +343,14 @@ def seabed_error(
     ok = np.isfinite(r) & np.isfinite(z) & (r > 0.0) & (z > source[2] - 1e3)
     if not ok.any():
         return err, h_s, h_p, h_a, ok
-    d0, ge, gn = (float(v) for v in plane)
-    e0, n0 = returns.origin_m
+    planes = np.broadcast_to(np.asarray(plane, dtype=float), (m, 3))
+    origins = np.broadcast_to(
+        np.asarray(returns.origin_m if origins_m is None else origins_m, dtype=float), (m, 2)
+    )
     idx = np.flatnonzero(ok)
     q = idx.size
+    d0, ge, gn = (np.ascontiguousarray(planes[idx, c]) for c in range(3))
+    e0, n0 = (np.ascontiguousarray(origins[idx, c]) for c in range(2))
     az = returns.heading_rad + returns.bearing_rad[idx]
     sa, ca = np.sin(az), np.cos(az)
     off = offset[idx]
@@ -366,8 +377,8 @@ def seabed_error(
     tt, east, north, rng_out = (np.empty(q) for _ in range(4))
     d_speed = np.empty((q, 2, ext_z.size))
     args = (
-        ext_z, ext_c, source, float(returns.heading_rad), floor, np.array([d0, ge, gn]),
-        np.array([float(e0), float(n0)]), w, float(returns.sigma_time_s),
+        ext_z, ext_c, source, float(returns.heading_rad), floor, np.stack([d0, ge, gn], axis=1),
+        np.stack([e0, n0], axis=1), w, float(returns.sigma_time_s),
         float(returns.sigma_elevation_rad), int(n_iter), sa, ca, np.ascontiguousarray(off),
         off_down, along, rng_m, hint_theta, returns.two_way_time_s[idx], launched_up,
         np.abs(hint_theta), good, tangent, tt, diff, g_z, dzs, d_speed, east, north, rng_out,
@@ -426,6 +437,8 @@ def seabed_sigmas(
 ):
     """1σ of each residual at a linearization point (m); NaN where it cannot be inverted.
 
+    ``plane``: one (3,), or each return's own (m, 3) (only its slopes matter here).
+
     σ² = roughness² + (∂e/∂τ σ_τ)² + (∂e/∂θ σ_θ)² + (∂e/∂φ σ_φ)², and with
     ``representation`` the EOF basis' representation error J Σ_r Jᵀ. With
     ``with_scale``, ``(σ, scale)``: the (τ, θ) part alone, the depth one σ
@@ -434,7 +447,8 @@ def seabed_sigmas(
     """
     inv = _invert(returns, model, sonar, coefficients)
     ok = inv.ok
-    _, ge, gn = (float(v) for v in plane)
+    planes = np.broadcast_to(np.asarray(plane, dtype=float), (len(returns), 3))
+    ge, gn = planes[:, 1], planes[:, 2]
     along = ge * inv.sin_az + gn * inv.cos_az
     across = ge * inv.cos_az - gn * inv.sin_az  # ∂(plane depth)/∂az per unit range
     d_meas = inv.d_rz_d_meas[:, 1, :] - along[:, None] * inv.d_rz_d_meas[:, 0, :]
@@ -480,8 +494,9 @@ def seabed_factor(
     huber_k: float | None = 3.0,
     stats: FactorStats | None = None,
     scale_m=None,
+    field: FieldSupport | None = None,
 ) -> gtsam.CustomFactor:
-    """The seabed factor on X(k), S(patch) (and A(epoch) with EOFs).
+    """The seabed factor on X(k), S(patch) (and A(epoch) with EOFs, and the field's nodes).
 
     ``sigmas_m`` (m,) whiten the residuals (from :func:`seabed_sigmas` at
     the initial guess; a noise model is fixed for a factor's life), and
@@ -491,6 +506,11 @@ def seabed_factor(
     scale at the first evaluation, then kept). Rows with a non-finite σ or
     scale are dropped. Each row has its own Huber kernel of threshold
     ``huber_k`` σ (None: Gaussian).
+
+    With ``field`` (each return's triangle of the seabed field,
+    :mod:`graphslam.factors.seabed_field`) the seabed under a return is its
+    patch plane plus the field's plane of its triangle, and the factor is
+    also on those nodes ``G``, after X, S (and A).
     """
     sig = np.asarray(sigmas_m, dtype=float)
     keep = np.isfinite(sig) & (sig > 0)
@@ -506,20 +526,30 @@ def seabed_factor(
     keys = [X(k), S(patch)]
     if with_eof:
         keys.append(A(epoch))
+    n_fixed = len(keys)
+    lift = None
+    if field is not None:
+        field = field.subset(keep)
+        node_keys = field.keys()
+        keys += node_keys
+        lift = _FieldLift(field, node_keys, returns.origin_m)
     noise = gtsam.noiseModel.Unit.Create(m)
     last = LastPoint()
 
     scale = None if scale_m is None else scale_m[keep]
     fixed = {}
 
-    def evaluate(sonar, plane, coeff):
+    def evaluate(sonar, plane, coeff, nodes):
+        planes, origins = (plane, None) if lift is None else lift.planes(plane, nodes)
         if "scale" not in fixed:
             fixed["scale"] = scale
             if scale is None:
                 fixed["scale"] = seabed_sigmas(
-                    sub, model, sonar, plane, coeff, roughness_m=0.0, with_scale=True
+                    sub, model, sonar, planes, coeff, roughness_m=0.0, with_scale=True
                 )[1]
-        result = seabed_error(sub, model, sonar, plane, coeff, scale_m=fixed["scale"])
+        result = seabed_error(
+            sub, model, sonar, planes, coeff, scale_m=fixed["scale"], origins_m=origins
+        )
         if stats is not None:
             stats.evaluations += 1
             stats.inactive += int(not result[4].all())
@@ -529,13 +559,23 @@ def seabed_factor(
         sonar = values.atVector(keys[0])
         plane = values.atVector(keys[1])
         coeff = values.atVector(keys[2]) if with_eof else None
+        nodes = None
         point = sonar.tobytes() + plane.tobytes() + (coeff.tobytes() if with_eof else b"")
-        err, h_s, h_p, h_a, ok = last.get(point, lambda: evaluate(sonar, plane, coeff))
+        if lift is not None:
+            nodes = np.array([values.atVector(key)[0] for key in keys[n_fixed:]])
+            point += nodes.tobytes()
+        err, h_s, h_p, h_a, ok = last.get(point, lambda: evaluate(sonar, plane, coeff, nodes))
         u, scale = _huber_rows(err * w, huber_k)
         if H is not None:
             f = (scale * w)[:, None]
             H[0] = f * h_s
-            H[1] = f * h_p
+            if lift is None:
+                H[1] = f * h_p
+            else:
+                h_patch, h_nodes = lift.jacobians(h_p)
+                H[1] = f * h_patch
+                for c in range(h_nodes.shape[1]):
+                    H[n_fixed + c] = f * h_nodes[:, c : c + 1]
             if with_eof:
                 H[2] = f * h_a
         return u
@@ -543,25 +583,83 @@ def seabed_factor(
     return gtsam.CustomFactor(noise, keys, error)
 
 
-def on_seabed_factor(j: int, patch: int, origin_m, sigma_m: float) -> gtsam.CustomFactor:
+class _FieldLift:
+    """Each return's local plane from its patch plane and its triangle's nodes, and
+    the chain rule back: plane_i = P_i S + F_i f[vertices_i], about vertex 0 of the
+    triangle, with P_i = [[1, Δe_i, Δn_i], [0, 1, 0], [0, 0, 1]] (Δ: vertex 0 from
+    the patch origin) and F_i the field's ``to_plane``."""
+
+    def __init__(self, field: FieldSupport, node_keys: list[int], patch_origin) -> None:
+        column = {key: c for c, key in enumerate(node_keys)}
+        self.columns = np.array(
+            [[column[field_key(i, j)] for i, j in row] for row in field.vertices.tolist()],
+            dtype=np.int64,
+        ).reshape(len(field), 3)
+        self.n_nodes = len(node_keys)
+        self.origins = field.origins_m
+        self.to_plane = field.to_plane
+        self.offset = field.origins_m - np.asarray(patch_origin, dtype=float)[None, :]
+
+    def planes(self, plane, nodes) -> tuple[np.ndarray, np.ndarray]:
+        """Each return's plane (m, 3) about its origin (m, 2)."""
+        d0, ge, gn = (float(v) for v in plane)
+        out = np.einsum("qij,qj->qi", self.to_plane, nodes[self.columns])
+        out[:, 0] += d0 + ge * self.offset[:, 0] + gn * self.offset[:, 1]
+        out[:, 1] += ge
+        out[:, 2] += gn
+        return out, self.origins
+
+    def jacobians(self, h_planes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(∂/∂S (m, 3), ∂/∂nodes (m, n_nodes)) from ∂/∂(each return's plane) (m, 3)."""
+        h_patch = h_planes.copy()
+        h_patch[:, 1] += h_planes[:, 0] * self.offset[:, 0]
+        h_patch[:, 2] += h_planes[:, 0] * self.offset[:, 1]
+        per_vertex = np.einsum("qi,qij->qj", h_planes, self.to_plane)
+        h_nodes = np.zeros((h_planes.shape[0], self.n_nodes))
+        rows = np.repeat(np.arange(h_planes.shape[0]), 3)
+        np.add.at(h_nodes, (rows, self.columns.reshape(-1)), per_vertex.reshape(-1))
+        return h_patch, h_nodes
+
+
+def on_seabed_factor(
+    j: int, patch: int, origin_m, sigma_m: float, field: FieldSupport | None = None
+) -> gtsam.CustomFactor:
     """A bottom contact lies on its patch's seabed: L_z - d(L_e, L_n) ~ N(0, σ²), on L(j), S(p).
 
-    σ covers the object's height and the roughness about the plane.
+    σ covers the object's height and the roughness about the plane. With
+    ``field`` (the contact's triangle, one row) the seabed is the plane plus
+    the field's plane of that triangle, and the factor is also on its three
+    nodes.
     """
     e0, n0 = (float(v) for v in origin_m)
     noise = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_m))
+    keys = [L(j), S(patch)]
+    if field is not None:
+        keys += [field_key(a, b) for a, b in field.vertices[0].tolist()]
+        ve, vn = (float(v) for v in field.origins_m[0])
+        to_plane = field.to_plane[0]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
-        ks = this.keys()
-        c = values.atVector(ks[0])
-        d0, ge, gn = values.atVector(ks[1])
+        c = values.atVector(keys[0])
+        d0, ge, gn = values.atVector(keys[1])
         de, dn = c[0] - e0, c[1] - n0
+        depth = d0 + ge * de + gn * dn
+        slope_e, slope_n = ge, gn
+        if field is not None:
+            fd, fe, fn = to_plane @ np.array([values.atVector(key)[0] for key in keys[2:]])
+            we, wn = c[0] - ve, c[1] - vn
+            depth += fd + fe * we + fn * wn
+            slope_e, slope_n = ge + fe, gn + fn
         if H is not None:
-            H[0] = np.array([[-ge, -gn, 1.0]])
+            H[0] = np.array([[-slope_e, -slope_n, 1.0]])
             H[1] = np.array([[-1.0, -de, -dn]])
-        return np.array([c[2] - (d0 + ge * de + gn * dn)])
+            if field is not None:
+                per_vertex = -(np.array([1.0, we, wn]) @ to_plane)
+                for v in range(3):
+                    H[2 + v] = per_vertex[v : v + 1].reshape(1, 1)
+        return np.array([c[2] - depth])
 
-    return gtsam.CustomFactor(noise, [L(j), S(patch)], error)
+    return gtsam.CustomFactor(noise, keys, error)
 
 
 def fit_plane(east, north, depth, origin_m, *, n_iter: int = 5) -> np.ndarray | None:

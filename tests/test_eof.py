@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -255,3 +257,12 @@ def test_residual_covariance_is_validated():
             n_casts=5,
             residual_cov_m2s2=np.eye(3),
         )
+
+
+def test_prior_floor_adds_to_every_mode_and_is_checked():
+    basis = build_eof_basis(_random_casts(11, 8), n_modes=3)
+    assert basis.prior_floor_m2s2 == 0.0
+    floored = dataclasses.replace(basis, prior_floor_m2s2=2.5)
+    assert_allclose(floored.prior_variance, basis.prior_variance + 2.5)
+    with pytest.raises(ValueError, match=r"prior_floor_m2s2 = -1.0"):
+        dataclasses.replace(basis, prior_floor_m2s2=-1.0)

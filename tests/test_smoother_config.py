@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from graphslam.backend.association import AssociationConfig
@@ -42,6 +43,9 @@ BAD = [
     (BatchConfig, "iterations", 0),
     (SeabedConfig, "roughness_m", -2.0),
     (SeabedConfig, "returns_per_ping", 2),
+    (SeabedConfig, "field_spacing_m", 0.0),
+    (SeabedConfig, "field_range_m", -400.0),
+    (SspModelConfig, "eof_prior", "flat"),
     (SmootherConfig, "huber_k", -1.0),
     (SmootherConfig, "contact_init_delay_pings", -1),
     (SmootherConfig, "seabed", True),
@@ -149,3 +153,21 @@ def test_the_eof_threshold_is_a_sound_speed_change_per_mode():
     np.testing.assert_allclose(threshold_vectors(cfg, [3])["a"], [2.0, 2.0, 2.0])
     assert threshold_vectors(cfg, [3, 4], peaks) == 0.2
     assert threshold_vectors(cfg.with_options(**{"isam2.relinearize_threshold": 0.1})) == 0.1
+
+
+def test_the_fixed_lag_refuses_the_seabed_field():
+    with pytest.raises(ValueError, match=r"seabed.field_spacing_m = 50.0 with fixed_lag_s"):
+        SmootherConfig(fixed_lag_s=240.0).with_options({"seabed.field_spacing_m": 50.0})
+
+
+def test_the_loo_eof_prior_adds_the_leave_one_out_misfit_to_every_mode():
+    from graphslam.backend.ssp_model import build_ssp_model
+    from graphslam.scenarios.config import load_scenario
+
+    log = load_scenario("seed-4.1-nav-correction").simulate()
+    sample, _ = build_ssp_model(log, SmootherConfig(), 0.0, 0.0)
+    loo, _ = build_ssp_model(log, SmootherConfig().with_options({"ssp.eof_prior": "loo"}), 0.0, 0.0)
+    assert sample.basis.prior_floor_m2s2 == 0.0
+    floor = float(np.trace(sample.basis.residual_cov_m2s2))
+    assert floor > 0.0
+    np.testing.assert_allclose(loo.basis.prior_variance, sample.basis.prior_variance + floor)

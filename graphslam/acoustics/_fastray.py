@@ -1337,8 +1337,8 @@ def warm_up_kernels(groups=KERNEL_GROUPS) -> WarmUp:
         # The seabed factor's Gauss-Newton (factors.seabed.seabed_error), as it calls it.
         z, c, f = np.array(ssp.depth_m, float), np.array(ssp.speed_mps, float), np.empty((1, 2))
         _plane_nearest_kernel(
-            z, c, np.array([0.0, 0.0, 20.0]), 0.0, 95.0, np.array([90.0, 0.0, 0.0]),
-            np.zeros(2), np.array([1e3, 1e2]), 1e-3, 1e-2, 2, zero.copy(), one.copy(),
+            z, c, np.array([0.0, 0.0, 20.0]), 0.0, 95.0, np.array([[90.0, 0.0, 0.0]]),
+            np.zeros((1, 2)), np.array([1e3, 1e2]), 1e-3, 1e-2, 2, zero.copy(), one.copy(),
             np.zeros((1, 3)), zero.copy(), zero.copy(), np.array([300.0]), np.array([-0.3]),
             np.array([0.4]), ints.copy(), np.array([0.3]), ints.copy(), f, one.copy(),
             f.copy(), f.copy(), f.copy(), np.empty((1, 2, ssp.n_nodes)), zero.copy(),
@@ -1760,7 +1760,7 @@ def _plane_nearest_kernel(
     """The Gauss–Newton of :func:`graphslam.factors.seabed.seabed_error` for returns
     ``start`` to ``stop``, in compiled code (GIL released: threads may share the arrays).
 
-    Return ``i``'s point of the plane (d0, g_e, g_n) = ``plane`` about ``origin`` at
+    Return ``i``'s point of its plane (d0, g_e, g_n) = ``plane[i]`` about ``origin[i]`` at
     horizontal range R along its beam (``sin_az``, ``cos_az``) from the sonar
     ``source`` (east, north, depth) plus its ``offset`` (east, north) is seen
     through the eigenray :func:`_fls_tracked` continues from the measured launch
@@ -1781,10 +1781,10 @@ def _plane_nearest_kernel(
     sonar = np.zeros(3)
     sonar[2] = sz
     contact = np.empty(3)
-    d0, ge, gn = plane[0], plane[1], plane[2]
-    oe, on = origin[0], origin[1]
     w0, w1 = w[0], w[1]
     for i in range(start, stop):
+        d0, ge, gn = plane[i, 0], plane[i, 1], plane[i, 2]
+        oe, on = origin[i, 0], origin[i, 1]
         sa, ca = sin_az[i], cos_az[i]
         rng = range0[i]
         for it in range(n_iter + 1):

@@ -70,6 +70,11 @@ class EOFBasis:
         the group (its representation error), (m/s)²; default zero. From
         :func:`build_eof_basis` it is the leave-one-out estimate: each cast's
         misfit by the basis of the others.
+    prior_floor_m2s2 : float, optional
+        Variance (m/s)² added to every coefficient's prior
+        (:attr:`prior_variance`) [0]. :func:`build_eof_basis` leaves it zero;
+        the estimators' SSP model sets it to the leave-one-out misfit's total
+        variance (``SspModelConfig.eof_prior``).
 
     Raises
     ------
@@ -97,9 +102,15 @@ class EOFBasis:
     n_casts: int
     group: str = ""
     residual_cov_m2s2: np.ndarray | None = None
+    prior_floor_m2s2: float = 0.0
 
     def __post_init__(self) -> None:
         where = f" ({self.group})" if self.group else ""
+        floor = self.prior_floor_m2s2
+        if isinstance(floor, bool) or not (np.isfinite(floor) and floor >= 0.0):
+            raise ValueError(
+                f"EOFBasis{where}: prior_floor_m2s2 = {floor!r} must be a finite number >= 0"
+            )
         z = np.array(self.depth_m, dtype=float)
         mean = np.array(self.mean_mps, dtype=float)
         modes = np.array(self.modes, dtype=float)
@@ -178,12 +189,13 @@ class EOFBasis:
 
     @property
     def prior_variance(self) -> np.ndarray:
-        """Prior variance σ_k² = s_k² / (n − 1) of each coefficient, (m/s)², shape (k,).
+        """Prior variance σ_k² = s_k² / (n − 1) + floor of each coefficient, (m/s)², shape (k,).
 
-        This is the sample variance (ddof = 1) of the historical casts' own
-        coefficients, whose sample mean is zero.
+        s_k² / (n − 1) is the sample variance (ddof = 1) of the historical
+        casts' own coefficients, whose sample mean is zero; the floor is
+        :attr:`prior_floor_m2s2` (zero unless set).
         """
-        return self.singular_values**2 / (self.n_casts - 1)
+        return self.singular_values**2 / (self.n_casts - 1) + self.prior_floor_m2s2
 
     @property
     def residual_sigma_mps(self) -> np.ndarray:

@@ -106,10 +106,21 @@ def batch_ordering(graph: gtsam.NonlinearFactorGraph, terms) -> gtsam.Ordering:
     """COLAMD ordering of ``graph`` with the terms' factors, from the keys alone."""
     symbolic = gtsam.SymbolicFactorGraph()
     for i in range(graph.size()):
-        symbolic.push_back(gtsam.SymbolicFactor(*graph.at(i).keys()))
+        _add_symbolic(symbolic, list(graph.at(i).keys()))
     for term in terms:
-        symbolic.push_back(gtsam.SymbolicFactor(*term.keys))
+        _add_symbolic(symbolic, list(term.keys))
     return gtsam.Ordering.ColamdSymbolicFactorGraph(symbolic)
+
+
+def _add_symbolic(symbolic: gtsam.SymbolicFactorGraph, keys: list) -> None:
+    """A factor's keys as symbolic factors: one, or (GTSAM's Python SymbolicFactor takes
+    at most six keys; a seabed factor on the field's nodes has dozens) chunks of five
+    that share its first key."""
+    if len(keys) <= 6:
+        symbolic.push_back(gtsam.SymbolicFactor(*keys))
+        return
+    for start in range(1, len(keys), 5):
+        symbolic.push_back(gtsam.SymbolicFactor(keys[0], *keys[start : start + 5]))
 
 
 def levenberg_marquardt(

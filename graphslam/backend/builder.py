@@ -51,6 +51,7 @@ from graphslam.factors.seabed import (
     seabed_points,
     seabed_sigmas,
 )
+from graphslam.factors.seabed_field import FieldSupport, SeabedField, field_key
 from graphslam.missionlog import MissionLog
 from graphslam.missionlog.pings import ping_stream
 
@@ -109,6 +110,12 @@ class GraphBuilder:
         self.n_patches = 0
         self.pending: dict[int, list] = {}
         self.patch_anchor: tuple[float, float] | None = None
+        # The seabed field (seabed.field_spacing_m): its grid once the anchor is set,
+        # the nodes made (by tiles), the prior's stencils made.
+        self.field: SeabedField | None = None
+        self.field_tiles: set[tuple[int, int]] = set()
+        self.field_nodes: set[tuple[int, int]] = set()
+        self.field_stencils: set = set()
 
     def eof_modes(self) -> list[int]:
         """Coefficient count of every SSP epoch that has coefficients."""
@@ -355,13 +362,20 @@ class GraphBuilder:
                     S(patch)
                 )
             ret = returns_of(rows[sel], origin)
+            support, roughness = None, cfg.seabed.roughness_m
+            if cfg.seabed.field_spacing_m is not None:
+                # The roughness is the field's: the returns' white part is what it
+                # does not resolve (σ with the patch plane's slopes: the field's add
+                # a few hundredths, a negligible change of the across-beam term).
+                support = self._field_support(graph, values, east[sel], north[sel])
+                roughness = cfg.seabed.field_residual_m
             sig, scale = seabed_sigmas(
                 ret,
                 self.model_of(epoch),
                 sonar_guess,
                 plane,
                 coeff,
-                roughness_m=cfg.seabed.roughness_m,
+                roughness_m=roughness,
                 representation=cfg.ssp.representation_error,
                 with_scale=True,
             )
@@ -370,9 +384,41 @@ class GraphBuilder:
             graph.add(
                 seabed_factor(
                     k, patch, ret, self.model_of(epoch), sig, epoch=epoch, huber_k=cfg.huber_k,
-                    stats=self.stats, scale_m=scale,
+                    stats=self.stats, scale_m=scale, field=support,
                 )
             )
+
+    def _field_support(self, graph, values, east, north) -> FieldSupport:
+        """The field's triangles under points, their nodes made first: every node of
+        the tiles (a correlation range a side) around each point's, with the prior's
+        stencils that the new nodes complete (each once)."""
+        cfg = self.config.seabed
+        if self.field is None:
+            self.field = SeabedField(
+                cfg.field_spacing_m, cfg.field_sigma_m, cfg.field_range_m, self.patch_anchor
+            )
+        field = self.field
+        support = field.support(east, north)
+        side = max(1, int(round(field.range_m / field.spacing_m)))
+        tiles = {(i // side, j // side) for i, j in support.vertices[:, 0, :].tolist()}
+        new = []
+        for ti, tj in sorted(tiles):
+            for tile in ((ti + a, tj + b) for a in (-1, 0, 1) for b in (-1, 0, 1)):
+                if tile in self.field_tiles:
+                    continue
+                self.field_tiles.add(tile)
+                for i in range(tile[0] * side, (tile[0] + 1) * side):
+                    for j in range(tile[1] * side, (tile[1] + 1) * side):
+                        self.field_nodes.add((i, j))
+                        values.insert(field_key(i, j), np.zeros(1))
+                        new.append((i, j))
+        exists = self.field_nodes.__contains__
+        for node in new:
+            for name, members, coefficients in field.stencils_with(*node, exists):
+                if name not in self.field_stencils:
+                    self.field_stencils.add(name)
+                    graph.add(field.stencil_factor(members, coefficients))
+        return support
 
     def _add_observation(
         self, graph, values, k, cid, arrival, sonar_guess, estimate_of, guess=None
@@ -409,7 +455,15 @@ class GraphBuilder:
             )
             found = self._seabed_patch(guess)
             if cfg.seabed.contact_sigma_m is not None and found is not None:
-                graph.add(on_seabed_factor(j, *found, cfg.seabed.contact_sigma_m))
+                if cfg.seabed.field_spacing_m is None:
+                    graph.add(on_seabed_factor(j, *found, cfg.seabed.contact_sigma_m))
+                else:
+                    support = self._field_support(graph, values, [guess[0]], [guess[1]])
+                    graph.add(
+                        on_seabed_factor(
+                            j, *found, cfg.seabed.field_contact_sigma_m, field=support
+                        )
+                    )
             self.contacts_seen.setdefault(cid, k)
         extra = None
         if cfg.ssp.representation_error and self.model_of(epoch).n_coefficients:
@@ -651,4 +705,15 @@ class GraphBuilder:
             return None
         patch, origin = found
         d0, ge, gn = self._estimate(S(patch), new_values, estimate_of)
-        return float(d0 + ge * (point[0] - origin[0]) + gn * (point[1] - origin[1]))
+        depth = float(d0 + ge * (point[0] - origin[0]) + gn * (point[1] - origin[1]))
+        if self.field is not None:
+            support = self.field.support([point[0]], [point[1]])
+            vertices = [tuple(v) for v in support.vertices[0].tolist()]
+            if all(v in self.field_nodes for v in vertices):
+                f = np.array(
+                    [self._estimate(field_key(*v), new_values, estimate_of)[0] for v in vertices]
+                )
+                fd, fe, fn = support.to_plane[0] @ f
+                we, wn = point[0] - support.origins_m[0, 0], point[1] - support.origins_m[0, 1]
+                depth += float(fd + fe * we + fn * wn)
+        return depth

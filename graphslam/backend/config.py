@@ -83,6 +83,19 @@ class SspModelConfig:
         Do not estimate the SSP: use the basis mean as a known profile [False].
     use_velocimeter : bool
         Use the sound velocimeter [True].
+    eof_prior : str
+        The prior of the EOF coefficients of a new profile, every
+        estimator's: "sample", each mode's sample variance over the casts
+        (s_k² / (n − 1)); or "loo", that plus the total variance of the
+        basis' leave-one-out misfit, trace Σ_r, in every mode ["sample"]. A
+        new profile departs from the casts' span by about what a cast left
+        out departs from the others', in any direction; n casts' sample
+        variance of their weakest modes is far smaller (coefficient σ
+        0.03-1.4 on seed-4.1's six casts, whose truth lies 2-9 out there:
+        z-scores of 22 RMS in the weakest mode over 12 seeds, about 1 with
+        "loo"). Yet the tight prior's shrinkage gave the smaller errors on
+        20 seeds of seed-4.1 (docs/accuracy.md, "The EOF prior"), so it
+        stays the default until other scenarios say otherwise.
     """
 
     eof_group: str | None = None
@@ -90,10 +103,12 @@ class SspModelConfig:
     representation_error: bool = True
     fixed_profile: bool = False
     use_velocimeter: bool = True
+    eof_prior: str = "sample"
 
     def __post_init__(self) -> None:
         check_config(self, integer_min={"n_eof_modes": 1})
         check_flags(self, "representation_error", "fixed_profile", "use_velocimeter")
+        check_choice(self, "eof_prior", ("sample", "loo"))
         if self.eof_group is not None and not isinstance(self.eof_group, str):
             raise ValueError(
                 f"SspModelConfig.eof_group = {self.eof_group!r}: a group name or None"
@@ -347,6 +362,28 @@ class SeabedConfig:
         plane's misfit at the contact) and a new contact starts on the
         seabed estimate [10.0]. None: contacts anywhere in the water column,
         placed by inversion alone.
+    field_spacing_m : float or None
+        Model the roughness about the patch planes as a correlated field
+        (:mod:`graphslam.factors.seabed_field`): its grid spacing (m), nodes
+        ``G`` made around every return and contact, a Matérn prior of
+        ``field_sigma_m`` and ``field_range_m``; the returns' white part is
+        then ``field_residual_m`` (not ``roughness_m``) and a contact's
+        on-seabed σ ``field_contact_sigma_m`` [None: no field, the roughness
+        white]. Batch and plain iSAM2; the fixed lag refuses it. A grid of
+        about an eighth of the range resolves the prior (50 m for 400 m).
+    field_sigma_m : float
+        The field's marginal 1σ (m) [2.0: the simulated worlds' RMS].
+    field_range_m : float
+        The field's correlation range (m; correlation ≈ 0.13 there) [400:
+        the Matérn ν = 1 nearest the simulated worlds' roughness, waves of
+        300-3000 m: correlation 0.80/0.44/0.26 at 100/200/300 m against
+        the Matérn's 0.80/0.42/0.20].
+    field_residual_m : float
+        With the field: 1σ of a return about the field's surface (m; what
+        the grid does not resolve) [0.5].
+    field_contact_sigma_m : float
+        With the field: 1σ of a contact's depth about the seabed under it
+        (m; the object's height) [1.0].
     """
 
     enabled: bool = True
@@ -355,11 +392,25 @@ class SeabedConfig:
     returns_per_ping: int = 32
     every_pings: int = 2
     contact_sigma_m: float | None = 10.0
+    field_spacing_m: float | None = None
+    field_sigma_m: float = 2.0
+    field_range_m: float = 400.0
+    field_residual_m: float = 0.5
+    field_contact_sigma_m: float = 1.0
 
     def __post_init__(self) -> None:
         check_config(
             self,
-            positive=("patch_m", "roughness_m", "contact_sigma_m"),
+            positive=(
+                "patch_m",
+                "roughness_m",
+                "contact_sigma_m",
+                "field_spacing_m",
+                "field_sigma_m",
+                "field_range_m",
+                "field_residual_m",
+                "field_contact_sigma_m",
+            ),
             integer_min={"returns_per_ping": 3, "every_pings": 1},
         )
         check_flags(self, "enabled")
@@ -472,6 +523,13 @@ class SmootherConfig:
             integer_min={"contact_init_delay_pings": 0},
         )
         check_flags(self, "marginals")
+        if self.fixed_lag_s is not None and self.seabed.field_spacing_m is not None:
+            raise ValueError(
+                f"SmootherConfig.seabed.field_spacing_m = {self.seabed.field_spacing_m!r} "
+                f"with fixed_lag_s = {self.fixed_lag_s!r}: the seabed field is not "
+                "supported by the fixed lag yet (its nodes would leave the window); "
+                "use plain iSAM2 or the batch smoother"
+            )
 
     def with_options(self, options: Mapping | None = None, /, **more) -> SmootherConfig:
         """A copy with options set by name (:func:`with_options`)."""

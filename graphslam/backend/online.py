@@ -25,7 +25,7 @@ from graphslam.backend.journal import (
     header_record,
 )
 from graphslam.backend.products import estimate_products, safe_marginal
-from graphslam.factors.keys import A, L, S
+from graphslam.factors.keys import A, G, L, S
 from graphslam.missionlog import MissionLog
 
 log_ = logging.getLogger(__name__)
@@ -56,6 +56,7 @@ def threshold_vectors(config: SmootherConfig, eof_modes=(), mode_peaks=None):
     out = {kind: np.full(dim, float(by_kind[kind])) for kind, dim in (("x", 3), ("l", 3), ("b", 2))}
     d = float(by_kind["s"])
     out["s"] = np.array([d, d / half_patch, d / half_patch])
+    out["g"] = np.array([d])  # the seabed field's nodes: depth, as a patch's
     a = np.full(n_a, float(by_kind["a"]))
     if mode_peaks:
         peaks = np.max(np.stack([np.asarray(p, dtype=float) for p in mode_peaks]), axis=0)
@@ -692,7 +693,7 @@ class _MapKeys:
     seabed patch or an SSP epoch's EOF coefficients (its letter, cached)."""
 
     def __init__(self) -> None:
-        self._letters = {gtsam.Symbol(f(0)).chr() for f in (L, S, A)}
+        self._letters = {gtsam.Symbol(f(0)).chr() for f in (L, S, A, G)}
         self._known: dict[int, bool] = {}
 
     def __contains__(self, key) -> bool:

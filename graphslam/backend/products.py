@@ -97,6 +97,7 @@ def estimate_products(
             "eof_group_of_epoch": list(builder.epoch_group),
             "seabed_patches": builder.n_patches,
             "seabed_patches_retired": builder.n_retired_patches,
+            "seabed_field_nodes": len(builder.field_nodes),
             "contacts_restarted": builder.n_restarted,
             "contacts_waiting": len(builder.pending),
             "n_eof_modes": k_coeff,

@@ -11,6 +11,8 @@ from one basis to another. Shared by the smoother and the filters.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from graphslam.acoustics import EOFBasis, build_eof_basis
@@ -53,6 +55,11 @@ def build_ssp_model(
     if ssp.n_eof_modes is not None:
         n_modes = min(ssp.n_eof_modes, n_modes)
     basis = build_eof_basis(profiles, n_modes=n_modes, group=group)
+    if getattr(ssp, "eof_prior", "sample") == "loo":
+        # A new profile is as far from the casts' span, in any direction, as a
+        # left-out cast is from the others' (SspModelConfig.eof_prior).
+        floor = float(np.trace(basis.residual_cov_m2s2))
+        basis = dataclasses.replace(basis, prior_floor_m2s2=floor)
     if ssp.fixed_profile:
         return SspModel.fixed(basis.profile(np.zeros(basis.n_modes))), group
     return SspModel.eof(basis), group
