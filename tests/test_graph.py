@@ -484,3 +484,20 @@ def test_contact_prior_is_relative_to_the_sonar(log):
         shifted.insert(key, v)
     for factor in priors:  # a common translation of sonar and contact costs nothing
         assert factor.error(shifted) == pytest.approx(factor.error(values), abs=1e-9)
+
+
+def test_the_lazy_estimate_is_the_whole_estimate(log, online, monkeypatch):
+    """Plain iSAM2 reads only the keys a ping needs (online._LazyEstimate), not the whole
+    estimate at every update: the very same numbers as with the whole estimate."""
+    from graphslam.backend import online as online_module
+
+    lazy = online_module._LazyEstimate
+
+    class Whole(lazy):
+        def __new__(cls, isam):
+            return isam.calculateEstimate()
+
+    monkeypatch.setattr(online_module, "_LazyEstimate", Whole)
+    whole = smooth_online(log, CONFIG)
+    for name in ("position_m", "bias_mps", "contact_m", "position_cov_m2", "contact_cov_m2"):
+        np.testing.assert_array_equal(getattr(whole, name), getattr(online, name), err_msg=name)

@@ -249,7 +249,10 @@ class _RecoveringSolver:
         else:
             self.solver.update(graph, values, stamps, list(remove))
             self.new_indices = list(self.solver.getISAM2Result().getNewFactorsIndices())
-        estimate = self.solver.calculateEstimate()
+        if self.config.fixed_lag_s is None:
+            estimate = _LazyEstimate(self.solver)
+        else:
+            estimate = self.solver.calculateEstimate()  # the window only: bounded
         for key in check_keys:
             if estimate.exists(key) and not np.all(np.isfinite(estimate.atVector(key))):
                 raise _NonFiniteEstimate(
@@ -479,7 +482,7 @@ class _RecoveringSolver:
         (the fixed lag: only the window's). Returns the estimate, the ping's factors it
         kept and the new indices of those and of the swaps.
         """
-        current = known()
+        current = _as_values(known())
         listed = self.mirror
         if listed is None:
             listed = [before.at(i) if before.exists(i) else None for i in range(before.size())]
@@ -490,7 +493,12 @@ class _RecoveringSolver:
                 base.add(factor)
         all_stamps = {**self.stamps, **stamps}
         if self.mirror is not None:
-            init = gtsam.Values(current)
+            # The last estimate of what was there (a failed update may have added the
+            # ping's new variables to the solver already), then the ping's guesses.
+            init = gtsam.Values()
+            for key in current.keys():
+                if not values.exists(key):
+                    init.insert(key, current.atVector(key))
             init.insert(values)
         else:
             keys = {int(key) for key in base.keyVector()} | {int(key) for key in graph.keyVector()}
@@ -657,7 +665,7 @@ def smooth_online(
                         leaving.append(key)
 
             def known(current=current):  # only a recovery needs it (a whole copy)
-                return current if lag is None else _merged(frozen, current)
+                return _as_values(current) if lag is None else _merged(frozen, current)
 
             current = state.update(k, graph, values, new_stamps, known, float(times[k]))
             builder.retire(leaving)
@@ -668,8 +676,7 @@ def smooth_online(
         if writer is not None:
             writer.close()
     run_time = time.perf_counter() - t_start
-    if lag is not None:
-        current = _merged(frozen, current)
+    current = _as_values(current) if lag is None else _merged(frozen, current)
     marginal = state.marginal if config.marginals else None
     if lag is not None and marginal is not None:
         live = marginal
@@ -686,6 +693,45 @@ def smooth_online(
     if writer is not None:
         est.info["journal"] = journal_info | {"appended_pings": len(log.pings) - len(replay)}
     return est
+
+
+class _LazyEstimate:
+    """Plain iSAM2's estimate of the keys asked for, each computed once.
+
+    ``ISAM2.calculateEstimate()`` retracts every variable into a new
+    ``Values``: linear in the mission's size at every update (on the 2-hour
+    transit 60 of 230 s, the largest share after the update itself, and
+    growing), where the next ping needs a handful of keys (the last pose and
+    bias, the contacts it sees, its patch and epoch) and the check of the
+    update its own. The same numbers: ``calculateEstimateVector(key)`` is
+    the same retraction of the same delta for one key.
+    """
+
+    def __init__(self, isam: gtsam.ISAM2) -> None:
+        self._isam = isam
+        self._memo: dict[int, np.ndarray] = {}
+
+    def exists(self, key) -> bool:
+        return self._isam.valueExists(key)
+
+    def atVector(self, key) -> np.ndarray:  # noqa: N802 (gtsam.Values' name)
+        value = self._memo.get(key)
+        if value is None:
+            value = self._memo[key] = self._isam.calculateEstimateVector(key)
+        return value
+
+    def values(self) -> gtsam.Values:
+        """The whole estimate (a recovery, the products at the end). After an update
+        that failed, its linearization point if the estimate cannot be had (the
+        relinearized variables have their estimate there, the others nearly)."""
+        try:
+            return self._isam.calculateEstimate()
+        except RuntimeError:
+            return gtsam.Values(self._isam.getLinearizationPoint())
+
+
+def _as_values(estimate) -> gtsam.Values:
+    return estimate.values() if isinstance(estimate, _LazyEstimate) else estimate
 
 
 class _MapKeys:
