@@ -636,8 +636,6 @@ def on_seabed_factor(
     keys = [L(j), S(patch)]
     if field is not None:
         keys += [field_key(a, b) for a, b in field.vertices[0].tolist()]
-        ve, vn = (float(v) for v in field.origins_m[0])
-        to_plane = field.to_plane[0]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
         c = values.atVector(keys[0])
@@ -646,17 +644,17 @@ def on_seabed_factor(
         depth = d0 + ge * de + gn * dn
         slope_e, slope_n = ge, gn
         if field is not None:
-            fd, fe, fn = to_plane @ np.array([values.atVector(key)[0] for key in keys[2:]])
-            we, wn = c[0] - ve, c[1] - vn
-            depth += fd + fe * we + fn * wn
+            f = np.array([values.atVector(key)[0] for key in keys[2:]])
+            weights = field.weights(0, c[0], c[1])
+            _, fe, fn = field.to_plane[0] @ f
+            depth += weights @ f
             slope_e, slope_n = ge + fe, gn + fn
         if H is not None:
             H[0] = np.array([[-slope_e, -slope_n, 1.0]])
             H[1] = np.array([[-1.0, -de, -dn]])
             if field is not None:
-                per_vertex = -(np.array([1.0, we, wn]) @ to_plane)
                 for v in range(3):
-                    H[2 + v] = per_vertex[v : v + 1].reshape(1, 1)
+                    H[2 + v] = np.array([[-weights[v]]])
         return np.array([c[2] - depth])
 
     return gtsam.CustomFactor(noise, keys, error)

@@ -87,6 +87,12 @@ class FieldSupport:
     def subset(self, keep) -> FieldSupport:
         return FieldSupport(self.vertices[keep], self.origins_m[keep], self.to_plane[keep])
 
+    def weights(self, i: int, east: float, north: float) -> np.ndarray:
+        """The field at (east, north) as weights of point i's three vertices (3,): its
+        triangle's plane there (barycentric inside the triangle, linear beyond)."""
+        de, dn = east - self.origins_m[i, 0], north - self.origins_m[i, 1]
+        return np.array([1.0, de, dn]) @ self.to_plane[i]
+
     def keys(self) -> list[int]:
         """The distinct node keys, in a fixed order."""
         seen = dict.fromkeys(
@@ -164,13 +170,17 @@ class SeabedField:
         ``exists((i, j))``: ``(name, nodes, coefficients)``, ``name`` identifying
         the stencil (kind and first node) so that a caller makes each once."""
         out = []
-        for kind, offsets, coefficients in _stencils(self.kappa_h2, self.row_scale()):
+        for kind, offsets, coefficients in self._stencil_table:
             for di, dj in offsets:  # every placement of the stencil covering (i, j)
                 base = (i - di, j - dj)
                 nodes = [(base[0] + a, base[1] + b) for a, b in offsets]
                 if all(exists(n) for n in nodes):
                     out.append(((kind, base), nodes, coefficients))
         return out
+
+    @functools.cached_property
+    def _stencil_table(self):
+        return _stencils(self.kappa_h2, self.row_scale())
 
     @staticmethod
     def stencil_factor(nodes, coefficients) -> gtsam.LinearContainerFactor:

@@ -141,7 +141,7 @@ def test_prior_symbol_is_the_materns_at_low_frequency():
             assert symbol(kh2, te, tn) == pytest.approx((kh2 + t * t) ** 2, rel=2e-4)
 
 
-def _field_case(rng):
+def _field_case():
     truth = MODEL.profile(COEFF)
     ret = _fan(truth)
     guess_plane = PLANE + np.array([3.0, 0.002, -0.001])
@@ -154,8 +154,7 @@ def _field_case(rng):
 
 
 def test_field_factor_with_a_zero_field_is_the_plane_factor():
-    rng = np.random.default_rng(1)
-    ret, plane, sonar, sup = _field_case(rng)
+    ret, plane, sonar, sup = _field_case()
     sig = seabed_sigmas(ret, MODEL, sonar, plane, COEFF, roughness_m=0.5)
     plain = seabed_factor(4, 2, ret, MODEL, sig, epoch=1, huber_k=None)
     with_field = seabed_factor(4, 2, ret, MODEL, sig, epoch=1, huber_k=None, field=sup)
@@ -173,7 +172,7 @@ def test_field_factor_with_a_zero_field_is_the_plane_factor():
 
 def test_field_factor_jacobians_against_numerical_derivatives():
     rng = np.random.default_rng(2)
-    ret, plane, sonar, sup = _field_case(rng)
+    ret, plane, sonar, sup = _field_case()
     sig = seabed_sigmas(ret, MODEL, sonar, plane, COEFF, roughness_m=0.5)
     factor = seabed_factor(4, 2, ret, MODEL, sig, epoch=1, huber_k=None, field=sup)
     nodes = _field_values(sup, rng)
@@ -188,7 +187,7 @@ def test_field_factor_jacobians_against_numerical_derivatives():
 def test_per_return_planes_equal_one_plane_each():
     """seabed_error with each return's plane is, row by row, the one-plane evaluation."""
     rng = np.random.default_rng(4)
-    ret, plane, sonar, sup = _field_case(rng)
+    ret, plane, sonar, sup = _field_case()
     planes = plane + rng.normal(0, [1.0, 0.003, 0.003], (len(ret), 3))
     origins = sup.origins_m
     err, h_s, h_p, h_a, ok = seabed_error(ret, MODEL, sonar, planes, COEFF, origins_m=origins)

@@ -713,7 +713,5 @@ class GraphBuilder:
                 f = np.array(
                     [self._estimate(field_key(*v), new_values, estimate_of)[0] for v in vertices]
                 )
-                fd, fe, fn = support.to_plane[0] @ f
-                we, wn = point[0] - support.origins_m[0, 0], point[1] - support.origins_m[0, 1]
-                depth += float(fd + fe * we + fn * wn)
+                depth += float(support.weights(0, point[0], point[1]) @ f)
         return depth

@@ -55,7 +55,7 @@ def build_ssp_model(
     if ssp.n_eof_modes is not None:
         n_modes = min(ssp.n_eof_modes, n_modes)
     basis = build_eof_basis(profiles, n_modes=n_modes, group=group)
-    if getattr(ssp, "eof_prior", "sample") == "loo":
+    if ssp.eof_prior == "loo":
         # A new profile is as far from the casts' span, in any direction, as a
         # left-out cast is from the others' (SspModelConfig.eof_prior).
         floor = float(np.trace(basis.residual_cov_m2s2))
