@@ -510,6 +510,82 @@ def test_tentative_contacts_confirm_on_the_second_hit_and_forget_stale_ones():
     assert len(t.items) == 1
 
 
+def test_reacquisitions_need_hits_on_distinct_pings_in_a_window():
+    from graphslam.backend.association import AssociationConfig, Reacquisitions
+
+    r = Reacquisitions(AssociationConfig(hits=3, window_pings=3, reacquire_after_pings=10))
+    assert not r.stale(5, 100)  # never seen: not a stale contact
+    r.seen(5, 0)
+    assert not r.stale(5, 10)
+    assert r.stale(5, 11)
+    assert r.hold(5, 20, "a") is None
+    assert r.hold(5, 20, "b") is None  # one ping twice counts once
+    assert r.hold(5, 21, "c") is None
+    assert r.hold(5, 30, "d") is None  # 9 pings after the last: the chain starts again
+    assert r.hold(5, 31, "e") is None
+    assert r.hold(5, 33, "f") == [(30, "d"), (31, "e"), (33, "f")]
+    assert not r.stale(5, 40)
+    assert not r.held
+    r.hold(5, 60, "g")
+    r.forget_before(61)
+    assert not r.held
+
+
+def test_a_lone_detection_does_not_join_a_contact_last_seen_long_before():
+    """One contact seen over pings 0-12, then once at ping 40 (or at 40-42), no track
+    ids: alone, the late detection is held and joins nothing (smoother and EKF); three in
+    a row re-acquire the contact (the smoother adds all three, the EKF the last)."""
+    from test_graph import CONFIG
+
+    from graphslam.backend.batch import smooth_batch
+
+    toml = UNIFORM_90S.replace(
+        "false_alarm_rate_per_ping = 0.0",
+        "false_alarm_rate_per_ping = 0.0\nreports_track_ids = false",
+    )
+    log = parse_scenario(toml, source="uniform-90s-unlabelled.toml").simulate()
+    det, cid = log.detections, log.truth.association.contact_id
+    seen = det.ping_index[cid == 1]
+    assert set(seen) >= {12, 40, 41, 42}
+    assert np.sum(seen <= 12) >= 8
+
+    def run(late, after):
+        keep = (cid != 1) | np.isin(det.ping_index, [*range(13), *late])
+        cut = dataclasses.replace(
+            log,
+            detections=det.select(keep),
+            truth=dataclasses.replace(
+                log.truth, association=log.truth.association.select(keep)
+            ),
+        )
+        cfg = CONFIG.with_options({"association.reacquire_after_pings": after})
+        smoother = smooth_batch(cut, cfg).info
+        ekf = AbeEkf(
+            with_options(
+                EkfConfig(),
+                fixed_profile=True,
+                fix_resets_bias=False,
+                initial_bias_sigma_mps=0.2,
+                association=cfg.association,
+            )
+        ).estimate(cut).info
+        return smoother, ekf
+
+    free_s, free_e = run([40], None)
+    lone_s, lone_e = run([40], 10)
+    three_s, three_e = run([40, 41, 42], 10)
+    assert lone_s["associated_detections"] == free_s["associated_detections"] - 1
+    assert lone_e["associated_detections"] == free_e["associated_detections"] - 1
+    assert lone_s["contacts_reacquired"] == 0
+    assert lone_e["contacts_reacquired"] == 0
+    assert three_s["associated_detections"] == free_s["associated_detections"] + 2
+    assert three_e["associated_detections"] == free_e["associated_detections"]
+    assert three_s["contacts_reacquired"] == 1
+    assert three_e["contacts_reacquired"] == 1
+    for info in (free_s, lone_s, three_s, free_e, lone_e, three_e):
+        assert info["contacts_started_by_association"] == 2
+
+
 # ---------------------------------------------------------------------------
 # FastSLAM reports its particle mixture
 # ---------------------------------------------------------------------------

@@ -18,6 +18,14 @@ FastSLAM:
   with an id from :data:`NEW_CONTACT_ID` up. Tentatives with no hit for
   more than ``window_pings`` pings are forgotten: false alarms rarely repeat
   at one place, so they die here.
+- **Re-acquisition.** A contact no detection has joined for more than
+  ``reacquire_after_pings`` pings is *stale*: a detection that gates to it
+  is held (:class:`Reacquisitions`), and the contact takes it back only
+  when detections of ``hits`` distinct pings, none more than
+  ``window_pings`` after the one before, have gated to it. A lone false
+  alarm inside the gate of a contact last seen long before (its gate
+  evaluated at a track that has drifted since) would otherwise close a
+  false loop and bend the track to it.
 
 How each estimator starts and updates a confirmed contact is its own
 business; which detections make one is decided here, once.
@@ -110,16 +118,27 @@ class AssociationConfig:
         seed-5.2-revisit log: the bias estimate jumped 0.7 m/s and the final
         error reached 137 m; 1.6 m RMSE and 9.4 m final with 3).
     window_pings : int
-        Most pings between consecutive hits of one tentative contact [3].
+        Most pings between consecutive hits of one tentative contact, or of
+        one re-acquisition [3].
+    reacquire_after_pings : int or None
+        A contact no detection has joined for more than this many pings is
+        re-acquired by the confirmation rule (``hits`` within
+        ``window_pings``; :class:`Reacquisitions`) instead of by one
+        detection in its gate [10]; None: any detection in the gate joins.
+        One false alarm joining a false-alarm contact from 990 pings before
+        ended a seed-5.2-revisit batch 245 m off (seed 17; 9 m with the rule).
     """
 
     enabled: bool = True
     radius_m: float = 40.0
     hits: int = 3
     window_pings: int = 3
+    reacquire_after_pings: int | None = 10
 
     def __post_init__(self) -> None:
         check_config(self, positive=("radius_m",), integer_min={"hits": 1, "window_pings": 1})
+        if self.reacquire_after_pings is not None:
+            check_config(self, integer_min={"reacquire_after_pings": 1})
         check_flags(self, "enabled")
 
 
@@ -176,3 +195,59 @@ class TentativeContacts:
                 return None
         self.items.append(Tentative(point_m=point_m, hits=[(k, payload)], last_ping=k))
         return None
+
+
+@dataclass
+class Reacquisitions:
+    """When each contact was last joined, and the detections held for stale ones.
+
+    Each estimator calls :meth:`seen` whenever a detection joins a contact
+    and asks :meth:`stale` before it lets a gated detection join; a stale
+    contact's detections go to :meth:`hold`, which returns them all once
+    they confirm it (``hits`` distinct pings, none more than
+    ``window_pings`` after the one before; :class:`AssociationConfig`).
+
+    >>> r = Reacquisitions(AssociationConfig(hits=2, reacquire_after_pings=5))
+    >>> r.seen(7, 0)
+    >>> r.stale(7, 5), r.stale(7, 6)
+    (False, True)
+    >>> r.hold(7, 20, "a") is None, r.hold(7, 21, "b")
+    (True, [(20, 'a'), (21, 'b')])
+    >>> r.stale(7, 22)
+    False
+    """
+
+    rule: AssociationConfig = field(default_factory=AssociationConfig)
+    last_seen: dict = field(default_factory=dict)
+    held: dict = field(default_factory=dict)
+
+    def seen(self, cid: int, k: int) -> None:
+        """A detection of ping ``k`` joined contact ``cid``."""
+        self.last_seen[cid] = max(k, self.last_seen.get(cid, k))
+
+    def stale(self, cid: int, k: int) -> bool:
+        """Whether contact ``cid`` must be re-acquired at ping ``k``."""
+        after = self.rule.reacquire_after_pings
+        return after is not None and cid in self.last_seen and k - self.last_seen[cid] > after
+
+    def hold(self, cid: int, k: int, payload=None) -> list | None:
+        """Hold a detection of ping ``k`` gated to stale contact ``cid``; all the held
+        ``(ping, payload)`` once they re-acquire it (the contact is then seen at ``k``),
+        else None."""
+        hits = self.held.get(cid, [])
+        if hits and k - hits[-1][0] > self.rule.window_pings:
+            hits = []  # the chain broke: start it again
+        hits = [*hits, (k, payload)]
+        if len({ping for ping, _ in hits}) < self.rule.hits:
+            self.held[cid] = hits
+            return None
+        self.held.pop(cid, None)
+        self.seen(cid, k)
+        return hits
+
+    def forget_before(self, k: int) -> None:
+        """Drop the held detections of pings before ``k``."""
+        for cid in list(self.held):
+            self.held[cid] = [hit for hit in self.held[cid] if hit[0] >= k]
+            if not self.held[cid]:
+                del self.held[cid]

@@ -26,6 +26,7 @@ from graphslam.acoustics.model import (
 )
 from graphslam.backend.association import (
     NEW_CONTACT_ID,
+    Reacquisitions,
     TentativeContacts,
     nearest_in_gate,
     predict_known,
@@ -106,6 +107,8 @@ class GraphBuilder:
         self.associated = 0
         self.n_new_contacts = 0
         self.tentative = TentativeContacts(self.config.association)
+        self.reacquisitions = Reacquisitions(self.config.association)
+        self.n_reacquired = 0
         self.patches: dict[tuple[int, int], int] = {}  # live patch of each cell
         self.n_patches = 0
         self.pending: dict[int, list] = {}
@@ -490,6 +493,7 @@ class GraphBuilder:
         self.ping_terms.append(term)
         if self.acoustic_factors:
             graph.add(term.factor())
+        self.reacquisitions.seen(cid, k)
         return True
 
     def _retry_pending(self, graph, values, k, estimate_of, epoch):
@@ -557,15 +561,19 @@ class GraphBuilder:
             if not self.pending[cid]:
                 del self.pending[cid]
         self.tentative.forget_before(oldest + 1)
+        self.reacquisitions.forget_before(oldest + 1)
 
     def _associate(self, graph, values, k, arrivals, sonar_guess, estimate_of, epoch):
         """Gate unlabelled detections to contacts; confirm new ones on a second hit.
 
         A detection joins the known contact with the smallest innovation
         distance d² = νᵀ S⁻¹ ν, S = R + H_L (σ_a² I) H_Lᵀ (σ_a =
-        ``association_sigma_m``), if d² is inside the 99 % χ²(3) gate.
-        Otherwise its inversion starts (or extends) a tentative contact; one
-        with ``confirm_hits`` detections within ``confirm_window_pings``
+        ``association_sigma_m``), if d² is inside the 99 % χ²(3) gate; a
+        contact last joined more than ``association.reacquire_after_pings``
+        before is held until its re-acquisition is confirmed
+        (:class:`~graphslam.backend.association.Reacquisitions`), then all the
+        held detections join it. Otherwise its inversion starts (or extends) a
+        tentative contact; one with ``confirm_hits`` detections within ``confirm_window_pings``
         becomes a contact (id from ``NEW_CONTACT_ID``) with all its stored
         detections as factors. False alarms rarely repeat at one place, so
         they die as tentatives.
@@ -584,8 +592,15 @@ class GraphBuilder:
                 )
                 best = nearest_in_gate(known, nu, cov)
             if best is not None:
-                self._add_observation(graph, values, k, best, arrival, sonar_guess, estimate_of)
-                self.associated += 1
+                held = [(k, arrival)]
+                if self.reacquisitions.stale(best, k):
+                    held = self.reacquisitions.hold(best, k, arrival)
+                    if held is None:
+                        continue
+                    self.n_reacquired += 1
+                for kk, arr in held:
+                    self._add_observation(graph, values, kk, best, arr, sonar_guess, estimate_of)
+                self.associated += len(held)
                 continue
             point = self._initial_contact(arrival, sonar_guess, estimate_of, epoch, values)
             if point is None:

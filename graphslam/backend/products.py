@@ -106,6 +106,7 @@ def estimate_products(
             "skipped_unlabelled_detections": builder.skipped_unlabelled,
             "associated_detections": builder.associated,
             "contacts_started_by_association": builder.n_new_contacts,
+            "contacts_reacquired": builder.n_reacquired,
             "nav_fixes_applied": builder.n_fixes,
             "sensor_defaults_used": list(builder.figures.defaults_used),
             "tentative_contacts_left": len(builder.tentative),

@@ -29,7 +29,9 @@ outliers, ``restart_after_lost`` in a row) is marginalized out and starts
 again. Detections without track ids are gated to known contacts by
 Mahalanobis distance with the current covariance (χ²(3) 99 %); unassociated
 ones make tentative contacts confirmed by the shared rule
-(:mod:`graphslam.backend.association`).
+(:mod:`graphslam.backend.association`), which also re-acquires a contact no
+detection has joined for ``association.reacquire_after_pings`` (only the
+confirming detection updates it: the held ones belong to past states).
 
 Consistency: see :class:`AbeEkf`.
 
@@ -53,6 +55,7 @@ from graphslam.acoustics.model import (
 from graphslam.backend.association import (
     NEW_CONTACT_ID,
     AssociationConfig,
+    Reacquisitions,
     TentativeContacts,
     nearest_in_gate,
     predict_known,
@@ -259,6 +262,7 @@ class AbeModel:
         )
         self.noise = SensorFigures.from_log(log)
         self.tentative = TentativeContacts(config.association)
+        self.reacquisitions = Reacquisitions(config.association)
         self.counts = {
             "sonar_updates": 0,
             "sonar_rejected": 0,
@@ -269,6 +273,7 @@ class AbeModel:
             "nav_fixes_applied": 0,
             "contacts_started": 0,
             "contacts_restarted": 0,
+            "contacts_reacquired": 0,
         }
         self.lost: dict[int, int] = {}  # contact id -> detections in a row not used
         # For the fault report (rows of the screened log's detections).
@@ -843,6 +848,12 @@ def process_detection(abe: AbeModel, states: list, arrival, did: int, k: int) ->
             abe.counts["skipped_unlabelled_detections"] += 1
             return lls
         cid = abe.associate(lead, arrival)
+        if cid is not None and abe.reacquisitions.stale(cid, k):
+            # The shared re-acquisition rule; a filter cannot apply the held detections
+            # at their own (past) poses, so the one that confirms it is applied.
+            if abe.reacquisitions.hold(cid, k) is None:
+                return lls
+            abe.counts["contacts_reacquired"] += 1
         if cid is not None:
             abe.counts["associated_detections"] += 1
         else:
@@ -853,10 +864,12 @@ def process_detection(abe: AbeModel, states: list, arrival, did: int, k: int) ->
             # with all its detections.
             cid, tentative = confirmed
             hits = [hit for _, hit in tentative.hits]
+            abe.reacquisitions.seen(cid, k)
             return abe.start(states, cid, hits, point=tentative.point_m) or lls
     else:
         cid = did
     if cid in lead.contact_ids:
+        abe.reacquisitions.seen(cid, k)
         for i, s in enumerate(states):
             res = abe.sonar_update(s, cid, arrival, k, record=i == 0)
             if res is not None:

@@ -22,6 +22,9 @@ log is screened first, as the smoother's
    99 % gate, or a new contact (whose likelihood is the gate-boundary value);
    contacts started from single detections are dropped unless confirmed by
    ``association.hits`` hits within ``association.window_pings`` (false alarms);
+   ``association.reacquire_after_pings`` does not apply: each particle gates
+   at its own sampled path, and a false association costs that particle its
+   weight instead of bending a shared track;
 4. each contact EKF is updated through the smoother's acoustic factor's
    prediction (:func:`~graphslam.baselines.common.acoustic_errors`: the
    branch nearest the measurement, rays no deeper than that contact), and
