@@ -501,3 +501,59 @@ def test_the_lazy_estimate_is_the_whole_estimate(log, online, monkeypatch):
     whole = smooth_online(log, CONFIG)
     for name in ("position_m", "bias_mps", "contact_m", "position_cov_m2", "contact_cov_m2"):
         np.testing.assert_array_equal(getattr(whole, name), getattr(online, name), err_msg=name)
+
+
+def _offset_factor(first, second, offset, sigma=0.5):
+    """A CustomFactor second - first = offset (linear, as ray-traced factors are not)."""
+
+    def error(this, values, H):
+        if H is not None:
+            H[0], H[1] = -np.eye(3), np.eye(3)
+        return values.atVector(second) - values.atVector(first) - offset
+
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, sigma)
+    return gtsam.CustomFactor(noise, [first, second], error)
+
+
+def test_variables_settle_once_their_last_traced_factor_is_frozen():
+    """Plain iSAM2 with ``isam2.freeze_after_s`` 1 s: a pose settles (noRelinKeys) when
+    its ping's custom factors are frozen, a contact when the last one on it is; a new
+    custom factor on a settled contact frees it before its update. All factors here are
+    linear, so the estimate is the least-squares solution throughout."""
+    from graphslam.backend.online import _RecoveringSolver
+
+    cfg = SmootherConfig().with_options(**{"isam2.freeze_after_s": 1.0})
+    state = _RecoveringSolver(cfg)
+    unit = gtsam.noiseModel.Isotropic.Sigma(3, 1.0)
+    offsets = {0: [100.0, 5.0, 50.0], 1: [99.0, 4.0, 51.0], 4: [96.5, 5.5, 49.0]}
+    times = [0.0, 0.8, 1.5, 2.5, 3.5]
+    everything = gtsam.NonlinearFactorGraph()
+    settled_after = []
+    estimate = None
+    for k, t in enumerate(times):
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        values.insert(X(k), np.array([float(k), 0.0, 0.0]))
+        if k == 0:
+            graph.add(gtsam.PriorFactorVector(X(0), np.zeros(3), unit))
+            values.insert(L(0), np.array([100.0, 0.0, 50.0]))
+        else:
+            graph.add(gtsam.BetweenFactorVector(X(k - 1), X(k), np.array([1.0, 0.0, 0.0]), unit))
+        if k in offsets:
+            graph.add(_offset_factor(X(k), L(0), np.array(offsets[k])))
+        if k == 4:
+            assert L(0) in state.settled_keys
+        everything.push_back(graph)
+        estimate = state.update(k, graph, values, {}, gtsam.Values, time_s=t)
+        settled_after.append(set(state.settled_keys))
+    assert settled_after[1] == set()
+    assert settled_after[2] == {X(0)}  # L(0) still has ping 1's factor live
+    assert settled_after[3] == {X(0), X(1), L(0)}
+    assert settled_after[4] == {X(0), X(1), X(2)}  # L(0) freed by ping 4's factor; X(2)
+    # has no custom factor and settles with its ping
+    assert state.n_frozen == 2
+    initial = gtsam.Values()
+    for key in estimate.values().keys():
+        initial.insert(key, np.zeros(3))
+    exact = gtsam.LevenbergMarquardtOptimizer(everything, initial).optimize()
+    for key in exact.keys():
+        assert_allclose(estimate.atVector(key), exact.atVector(key), atol=1e-6)

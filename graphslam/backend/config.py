@@ -241,8 +241,12 @@ class Isam2Config:
         holds of them then (a LinearContainerFactor), so that relinearizing
         a variable they touch no longer traces their rays again — without
         it every relinearization of the EOF coefficients re-traced every
-        factor of the mission. None keeps every factor nonlinear; the
-        fixed lag marginalizes instead [60.0].
+        factor of the mission. A variable left with only linear factors
+        (poses, biases, contacts and seabed patches; not the EOF
+        coefficients) is then no longer relinearized (noRelinKeys): the
+        same solution without re-eliminating every clique that has it in
+        its separator. None keeps every factor nonlinear; the fixed lag
+        marginalizes instead [60.0].
     refresh_per_update : int
         A frozen factor whose EOF coefficients have moved past their
         relinearization threshold since it was frozen is linearized again

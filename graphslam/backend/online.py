@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import Counter
 from dataclasses import asdict
 
 import gtsam
@@ -207,11 +208,18 @@ class _RecoveringSolver:
         if self.freeze_after_s is not None and sb is None:
             self.seabed_freeze_after_s = self.freeze_after_s
         self.live_seabed: list[tuple[float, list[int]]] = []
-        # Poses and biases of frozen pings: all their factors are linear, so iSAM2 is
-        # told not to relinearize them (noRelinKeys; the same solution, without
-        # re-eliminating their cliques and every ancestor when the track shifts).
+        # Variables whose every factor is linear (all their ray-traced factors frozen):
+        # iSAM2 is told not to relinearize them (noRelinKeys). Relinearizing a variable
+        # re-eliminates every clique that has it in its separator; for a linear factor
+        # it changes nothing, so the solution is the same without that work: poses and
+        # biases of frozen pings, contacts and seabed patches no ping sees any more
+        # (each in the separators of every pose that saw it). The EOF coefficients
+        # stay free: their moves are what refreshes frozen factors (_refresh). A new
+        # nonlinear factor on a settled variable frees it again.
         self.settled = gtsam.KeyList()
-        self.pending_settled: list[int] = []
+        self.settled_keys: set[int] = set()
+        self.live_factors: dict[int, int] = {}  # key -> its ray-traced factors not frozen
+        self.pending_settled: list[int] = []  # poses and biases of the pings just frozen
         self.frozen: dict[int, _Frozen] = {}  # solver index -> the frozen factor's origin
         self.a_keys: set[int] = set()  # the EOF keys of frozen factors
         self.a_seen: dict[int, np.ndarray] = {}  # their linearization point at the last look
@@ -270,6 +278,7 @@ class _RecoveringSolver:
         """
         check = list(values.keys()) + list(graph.keyVector())
         swaps = self._freeze(time_s) + self._refresh()
+        self._unsettle(graph)
         full = graph
         if swaps:
             full = gtsam.NonlinearFactorGraph(graph)
@@ -307,9 +316,7 @@ class _RecoveringSolver:
             self.frozen[idx] = entry
             if entry.coeff is not None:
                 self.a_keys.add(entry.coeff[0])
-        for key in self.pending_settled:
-            self.settled.push_back(key)
-        self.pending_settled.clear()
+        self._count_live(graph, swaps)
         self.n_frozen += sum(1 for _, _, e in swaps if not e.refreshes)
         self.n_refreshed += sum(1 for _, _, e in swaps if e.refreshes)
         self.n_frozen_seabed += sum(
@@ -329,6 +336,49 @@ class _RecoveringSolver:
             if seabed and self.seabed_freeze_after_s is not None:
                 self.live_seabed.append((float(time_s), seabed))
 
+    def _count_live(self, graph, swaps) -> None:
+        """Plain iSAM2: count each variable's ray-traced factors not yet frozen (``graph``
+        adds, ``swaps`` freeze); settle those left with none, and the poses and biases of
+        the pings just frozen that have none."""
+        if self.freeze_after_s is None:
+            return
+        live = self.live_factors
+        candidates, self.pending_settled = self.pending_settled, []
+        for i in range(graph.size()):
+            factor = graph.at(i)
+            if isinstance(factor, gtsam.CustomFactor):
+                for key in factor.keys():
+                    live[key] = live.get(key, 0) + 1
+        for _, _, entry in swaps:
+            if entry.refreshes:
+                continue  # linear before and after
+            for key in entry.factor.keys():
+                left = live.get(key, 0) - 1
+                if left > 0:
+                    live[key] = left
+                    continue
+                live.pop(key, None)
+                candidates.append(key)
+        for key in candidates:
+            if key not in live and key not in self.settled_keys:
+                if chr(gtsam.Symbol(key).chr()) != "a":
+                    self.settled_keys.add(key)
+                    self.settled.push_back(key)
+
+    def _unsettle(self, graph) -> None:
+        """Free the settled variables a new ray-traced factor of ``graph`` is on (a
+        contact seen again, a pose given a late detection) before the update."""
+        if not self.settled_keys:
+            return
+        freed = set()
+        for i in range(graph.size()):
+            factor = graph.at(i)
+            if isinstance(factor, gtsam.CustomFactor):
+                freed.update(key for key in factor.keys() if key in self.settled_keys)
+        for key in freed:
+            self.settled_keys.discard(key)
+            self.settled.remove(key)
+
     def _reindex(self, new_of: dict[int, int]) -> None:
         """A rebuilt solver numbers the factors afresh: ``new_of[old index]``."""
         frozen = {}
@@ -346,11 +396,17 @@ class _RecoveringSolver:
         self.stale = [new_of[i] for i in self.stale if i in new_of]
 
     def _linearized(self, factor) -> tuple[gtsam.LinearContainerFactor, np.ndarray | None]:
-        """``factor`` as iSAM2 holds it: linearized at the current linearization point."""
+        """``factor`` as iSAM2 holds it: linearized at the current linearization point,
+        but at the current estimate of settled variables (whose linearization point
+        iSAM2 no longer moves: a refresh there would take the Jacobians where the
+        variable was when it settled)."""
         point = gtsam.Values()
         coeff = None
         for key in factor.keys():
-            value = self.lin_point.atVector(key)
+            if key in self.settled_keys:
+                value = self.solver.calculateEstimateVector(key)
+            else:
+                value = self.lin_point.atVector(key)
             point.insert(key, value)
             if chr(gtsam.Symbol(key).chr()) == "a":
                 coeff = (key, value.copy())
@@ -380,8 +436,7 @@ class _RecoveringSolver:
             self.live[0][0] < float(time_s) - self.freeze_after_s
         ):
             _, indices, own = self.live.pop(0)
-            # The ping's pose and bias: every factor on them is linear from now on.
-            self.pending_settled.extend(own)
+            self.pending_settled.extend(own)  # the ping's pose and bias
             due.extend(indices)
         for idx in due:
             factor = factors.at(idx)
@@ -690,6 +745,8 @@ def smooth_online(
     est.info["frozen_factors"] = state.n_frozen
     est.info["refreshed_factors"] = state.n_refreshed
     est.info["frozen_seabed_factors"] = state.n_frozen_seabed
+    settled = Counter(chr(gtsam.Symbol(key).chr()) for key in state.settled_keys)
+    est.info["settled_variables"] = dict(sorted(settled.items()))
     if writer is not None:
         est.info["journal"] = journal_info | {"appended_pings": len(log.pings) - len(replay)}
     return est
