@@ -531,6 +531,42 @@ def test_reacquisitions_need_hits_on_distinct_pings_in_a_window():
     assert not r.held
 
 
+def test_the_reach_test_changes_no_association(monkeypatch):
+    """The smoother ray traces only the contacts an arrival's time can reach
+    (association.in_reach); with every contact traced instead, the same associations
+    and the same estimate, bit for bit (no track ids, 0.5 false alarms per ping)."""
+    from test_graph import CONFIG
+
+    from graphslam.backend import builder as builder_module
+    from graphslam.backend.association import in_reach
+    from graphslam.backend.batch import smooth_batch
+
+    toml = UNIFORM_90S.replace(
+        "false_alarm_rate_per_ping = 0.0",
+        "false_alarm_rate_per_ping = 0.5\nreports_track_ids = false",
+    )
+    log = parse_scenario(toml, source="uniform-90s-unlabelled.toml").simulate()
+    calls = {"reached": 0, "all": 0}
+
+    def counted(ssp, sonar_m, arrival, contacts_m, spread_m):
+        mask = in_reach(ssp, sonar_m, arrival, contacts_m, spread_m)
+        calls["reached"] += int(mask.sum())
+        calls["all"] += mask.size
+        return mask
+
+    monkeypatch.setattr(builder_module, "in_reach", counted)
+    reached = smooth_batch(log, CONFIG)
+    monkeypatch.setattr(
+        builder_module, "in_reach", lambda ssp, s, a, contacts_m, r: np.ones(len(contacts_m), bool)
+    )
+    every = smooth_batch(log, CONFIG)
+    assert calls["reached"] < calls["all"]  # some contacts were out of reach
+    for key in ("associated_detections", "contacts_started_by_association"):
+        assert reached.info[key] == every.info[key]
+    np.testing.assert_array_equal(reached.position_m, every.position_m)
+    np.testing.assert_array_equal(reached.contact_m, every.contact_m)
+
+
 def test_a_lone_detection_does_not_join_a_contact_last_seen_long_before():
     """One contact seen over pings 0-12, then once at ping 40 (or at 40-42), no track
     ids: alone, the late detection is held and joins nothing (smoother and EKF); three in

@@ -82,6 +82,24 @@ def predict_known(ssp, sonar_m, arrival, contacts_m):
     return pred, nu
 
 
+def in_reach(ssp, sonar_m, arrival, contacts_m, spread_m: float) -> np.ndarray:
+    """Which contacts could pass the gate at all: a cheap test before any ray tracing.
+
+    Every leg of an eigenray is at least as long as the horizontal distance
+    d from the sonar (less the transmit-to-receive motion and lever arms,
+    10 m allowed) and no faster than the profile's fastest speed c_max, so a
+    contact with d > c_max (τ + 5 σ_τ) / 2 + 5 ``spread_m`` + 10 m has a
+    predicted two-way time more than the gate's 3.4 σ too long (σ of the
+    time and of the contact spread, as :func:`nearest_in_gate`'s S has
+    them; c_min/c_max > 0.67). Returns a boolean mask over ``contacts_m``.
+    """
+    c_max = float(np.max(ssp.speed_mps))
+    reach = 0.5 * c_max * (arrival.two_way_time_s + 5.0 * arrival.sigma_time_s)
+    reach += 5.0 * float(spread_m) + 10.0
+    d = np.hypot(contacts_m[:, 0] - sonar_m[0], contacts_m[:, 1] - sonar_m[1])
+    return d <= reach
+
+
 def nearest_in_gate(ids, innovation, covariance):
     """The id of smallest innovation distance d² = νᵀ S⁻¹ ν inside the gate, or None.
 

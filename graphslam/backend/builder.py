@@ -28,6 +28,7 @@ from graphslam.backend.association import (
     NEW_CONTACT_ID,
     Reacquisitions,
     TentativeContacts,
+    in_reach,
     nearest_in_gate,
     predict_known,
 )
@@ -585,12 +586,17 @@ class GraphBuilder:
             best = None
             if known:
                 pos = np.array([self._contact_estimate(c, values, estimate_of) for c in known])
-                pred, nu = predict_known(ssp, sonar_guess, arrival, pos)
+                # Only the contacts the arrival's time can reach are ray traced.
+                near = np.flatnonzero(
+                    in_reach(ssp, sonar_guess, arrival, pos, cfg.association_sigma_m)
+                )
+            if known and near.size:
+                pred, nu = predict_known(ssp, sonar_guess, arrival, pos[near])
                 hl = pred.d_contact
                 cov = np.diag(arrival.noise_sigmas() ** 2) + cfg.association_sigma_m**2 * (
                     hl @ np.swapaxes(hl, -1, -2)
                 )
-                best = nearest_in_gate(known, nu, cov)
+                best = nearest_in_gate([known[i] for i in near], nu, cov)
             if best is not None:
                 held = [(k, arrival)]
                 if self.reacquisitions.stale(best, k):
