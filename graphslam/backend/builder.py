@@ -574,10 +574,10 @@ class GraphBuilder:
         before is held until its re-acquisition is confirmed
         (:class:`~graphslam.backend.association.Reacquisitions`), then all the
         held detections join it. Otherwise its inversion starts (or extends) a
-        tentative contact; one with ``confirm_hits`` detections within ``confirm_window_pings``
-        becomes a contact (id from ``NEW_CONTACT_ID``) with all its stored
-        detections as factors. False alarms rarely repeat at one place, so
-        they die as tentatives.
+        tentative contact; one with ``association.hits`` detections within
+        ``association.window_pings`` becomes a contact (id from
+        ``NEW_CONTACT_ID``) with all its stored detections as factors. False
+        alarms rarely repeat at one place, so they die as tentatives.
         """
         cfg = self.config
         ssp = self._current_profile(epoch, values, estimate_of)
@@ -587,16 +587,15 @@ class GraphBuilder:
             if known:
                 pos = np.array([self._contact_estimate(c, values, estimate_of) for c in known])
                 # Only the contacts the arrival's time can reach are ray traced.
-                near = np.flatnonzero(
-                    in_reach(ssp, sonar_guess, arrival, pos, cfg.association_sigma_m)
-                )
-            if known and near.size:
-                pred, nu = predict_known(ssp, sonar_guess, arrival, pos[near])
-                hl = pred.d_contact
-                cov = np.diag(arrival.noise_sigmas() ** 2) + cfg.association_sigma_m**2 * (
-                    hl @ np.swapaxes(hl, -1, -2)
-                )
-                best = nearest_in_gate([known[i] for i in near], nu, cov)
+                reach = in_reach(ssp, sonar_guess, arrival, pos, cfg.association_sigma_m)
+                near = np.flatnonzero(reach)
+                if near.size:
+                    pred, nu = predict_known(ssp, sonar_guess, arrival, pos[near])
+                    hl = pred.d_contact
+                    cov = np.diag(arrival.noise_sigmas() ** 2) + cfg.association_sigma_m**2 * (
+                        hl @ np.swapaxes(hl, -1, -2)
+                    )
+                    best = nearest_in_gate([known[i] for i in near], nu, cov)
             if best is not None:
                 held = [(k, arrival)]
                 if self.reacquisitions.stale(best, k):
