@@ -30,7 +30,9 @@ the mean Mahalanobis size is when every factor's noise is what it says).
 
 Seeds: ``--seeds N`` spawns N from ``SeedSequence(2026)`` (those of
 ``benchmarks/consistency_mc.py``), default 20, the fewest for a claim;
-fewer for a quick look. ``--seed-list`` takes given seeds instead.
+fewer for a quick look. ``--seed-list`` takes given seeds instead. A seed
+whose bound or method raises is left out of the table, named under it with
+its error (and under ``failed`` in the JSON), not the end of the study.
 
 Usage:  python benchmarks/crlb.py [--scenario seed-4.1-nav-correction]
         [--methods batch abe-ekf] [--seeds 20 | --seed-list 41 1 2] [--jobs 1]
@@ -125,6 +127,16 @@ def one_seed(
         out["methods"][name] = {q: m[q] for q, _, _ in QUANTITIES} | {"run_time_s": run_s}
     print(f"seed {seed}: {len(log.pings)} pings done", file=sys.stderr, flush=True)
     return out
+
+
+def guarded_seed(*args) -> dict:
+    """:func:`one_seed`, a failure reported as ``{"seed", "error"}`` instead of ending the study."""
+    try:
+        return one_seed(*args)
+    except Exception as exc:  # noqa: BLE001 - one seed's failure is a result to report
+        seed = args[1]
+        print(f"seed {seed}: FAILED {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        return {"seed": seed, "error": f"{type(exc).__name__}: {exc}"}
 
 
 def _mean_square(values) -> float:
@@ -255,10 +267,15 @@ def main() -> None:
         int(s.generate_state(1)[0]) for s in np.random.SeedSequence(2026).spawn(args.seeds)
     ]
     options = json.loads(args.config)
-    runs = Parallel(n_jobs=args.jobs)(
-        delayed(one_seed)(args.scenario, s, args.methods, options, args.override, args.pull)
+    results = Parallel(n_jobs=args.jobs)(
+        delayed(guarded_seed)(args.scenario, s, args.methods, options, args.override, args.pull)
         for s in seeds
     )
+    runs = [r for r in results if "error" not in r]
+    failed = [r for r in results if "error" in r]
+    if not runs:
+        first = failed[0]
+        sys.exit(f"crlb: every seed failed; the first: seed {first['seed']}: {first['error']}")
     summary = summarize(runs, args.methods)
     report = {
         "scenario": args.scenario,
@@ -270,6 +287,7 @@ def main() -> None:
         "summary": summary,
         "true_noise_notes": dict(TRUE_NOISE_NOTES),
         "runs": runs,
+        "failed": failed,
     }
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -277,7 +295,9 @@ def main() -> None:
     rough = [r["crb_info"]["seabed_roughness_m"] for r in runs]
     misfit = [r["crb_info"].get("seabed_smooth_misfit_m", math.nan) for r in runs]
     floor = [r["crb_info"]["ssp_representation_rms_mps"] for r in runs]
-    print(f"{args.scenario}, {len(seeds)} seeds, commit {report['commit']}")
+    print(f"{args.scenario}, {len(runs)} seeds, commit {report['commit']}")
+    for r in failed:
+        print(f"- seed {r['seed']} left out, it failed: {r['error']}")
     print(table(summary, args.methods))
     print(
         f"true-noise seabed roughness (RMS about the patch planes) {np.mean(rough):.2f} m "

@@ -344,3 +344,31 @@ def test_correlated_roughness_loosens_what_the_seabed_informs(contact_log, corre
         )
     with pytest.raises(ValueError, match="needs the world"):
         posterior_crb(contact_log, noise=("true_correlated",))
+
+
+def test_eof_truth_leaves_a_mode_the_column_does_not_see_at_the_mean():
+    """A mode combination that vanishes on the scored column gets 0, not thousands of m/s.
+
+    Two modes on 10 nodes; the second lives above the column (nodes 0-3) but for
+    a 1e-6 leak into it. Plain least squares divides the truth's small misfit by
+    that leak; the truth projection must keep the fit and a physical profile.
+    """
+    z = np.linspace(0.0, 90.0, 10)
+    m1 = np.ones(10) / np.sqrt(10.0)
+    m2 = np.where(z < 35.0, 0.5, 1e-6 * (z - 65.0))
+    modes = np.vstack([m1, m2])
+    basis = type("Basis", (), {"modes": modes, "mean_mps": np.full(10, 1500.0)})()
+    model = type("Model", (), {"n_coefficients": 2, "basis": basis})()
+    builder = type("Builder", (), {"n_epochs": lambda self: 1, "model_of": lambda self, e: model})()
+    col = z >= 40.0
+    rng = np.random.default_rng(3)
+    c_true = 1500.0 + 3.0 * m1 + rng.normal(0.0, 0.3, 10)
+    a = crlb._eof_truth(builder, [(0, basis, col, c_true)])[0]
+    plain = np.linalg.lstsq(modes.T[col], (c_true - 1500.0)[col], rcond=None)[0]
+    assert abs(plain[1]) > 1e4  # the failure this guards against
+    assert abs(a[1]) < 1.0
+    rhs = (c_true - 1500.0)[col]
+    one_mode = np.linalg.lstsq(modes.T[col][:, :1], rhs, rcond=None)[0]
+    ours = np.sqrt(np.mean((modes.T[col] @ a - rhs) ** 2))
+    assert ours <= np.sqrt(np.mean((modes.T[col][:, :1] @ one_mode - rhs) ** 2)) + 1e-9
+    assert a[0] == pytest.approx(3.0, abs=0.5)

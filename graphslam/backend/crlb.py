@@ -9,7 +9,8 @@ interpolated at the ping times; each contact variable the true contact its
 detections came from (by the log's association truth, so contacts started by
 data association are covered); each SSP epoch's EOF coefficients the
 least-squares projection of the true profiles of its pings over the
-insonified column; each seabed patch the plane fitted to the true seabed of
+insonified column (minimum norm: a mode combination the column does not see
+stays at the mean); each seabed patch the plane fitted to the true seabed of
 the fan cells that fall in it. The square roots of the bound are reported
 per quantity under the names of :func:`graphslam.backend.metrics.metrics`,
 so an RMSE and its bound sit side by side (``benchmarks/crlb.py``).
@@ -314,8 +315,23 @@ def _columns(builder: GraphBuilder, log: MissionLog, sonar_depth_m: np.ndarray):
     return out
 
 
+#: Singular values of an epoch's column-restricted modes below this fraction of
+#: the largest are directions the scored column does not see (a mode living
+#: above the vehicle): the truth projection leaves them at the EOF mean (0).
+_EOF_TRUTH_RCOND = 1e-3
+
+
 def _eof_truth(builder: GraphBuilder, columns) -> dict[int, np.ndarray]:
-    """Least-squares EOF coefficients of the true profiles of each epoch's pings."""
+    """Least-squares EOF coefficients of the true profiles of each epoch's pings.
+
+    The fit is over the scored column of each ping only, so a combination of
+    modes that (nearly) vanishes there is not determined by the truth; an
+    ordinary least-squares solution puts thousands of m/s on it (seed-5.2-revisit,
+    one of 20 seeds: a singular value 1e-4 of the largest, a profile of 488 m/s
+    outside the column). The minimum-norm solution over the well-determined
+    directions (:data:`_EOF_TRUTH_RCOND`) keeps those at the mean, which the
+    column's residual hardly notices (0.264 -> 0.279 m/s on that seed).
+    """
     rows: dict[int, list] = {}
     for e, basis, col, c_true in columns:
         if basis is None or not col.any():
@@ -331,7 +347,7 @@ def _eof_truth(builder: GraphBuilder, columns) -> dict[int, np.ndarray]:
             continue
         mat = np.concatenate([m for m, _ in rows[e]])
         rhs = np.concatenate([r for _, r in rows[e]])
-        out[e] = np.linalg.lstsq(mat, rhs, rcond=None)[0]
+        out[e] = np.linalg.lstsq(mat, rhs, rcond=_EOF_TRUTH_RCOND)[0]
     return out
 
 
