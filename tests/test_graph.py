@@ -517,13 +517,14 @@ def _offset_factor(first, second, offset, sigma=0.5):
 
 def test_variables_settle_once_their_last_traced_factor_is_frozen():
     """Plain iSAM2 with ``isam2.freeze_after_s`` 1 s: a pose settles (noRelinKeys) when
-    its ping's custom factors are frozen, a contact when the last one on it is; a new
-    custom factor on a settled contact frees it before its update. All factors here are
-    linear, so the estimate is the least-squares solution throughout."""
+    its ping's custom factors are frozen, a contact or a closed epoch's coefficients
+    when the last one on them is; a new custom factor on a settled contact frees it
+    before its update. All factors here are linear, so the estimate is the
+    least-squares solution throughout."""
     from graphslam.backend.online import _RecoveringSolver
 
     cfg = SmootherConfig().with_options(**{"isam2.freeze_after_s": 1.0})
-    state = _RecoveringSolver(cfg)
+    state = _RecoveringSolver(cfg, eof_modes=(3,))  # A(e): 3 "coefficients"
     unit = gtsam.noiseModel.Isotropic.Sigma(3, 1.0)
     offsets = {0: [100.0, 5.0, 50.0], 1: [99.0, 4.0, 51.0], 4: [96.5, 5.5, 49.0]}
     times = [0.0, 0.8, 1.5, 2.5, 3.5]
@@ -540,6 +541,11 @@ def test_variables_settle_once_their_last_traced_factor_is_frozen():
             graph.add(gtsam.BetweenFactorVector(X(k - 1), X(k), np.array([1.0, 0.0, 0.0]), unit))
         if k in offsets:
             graph.add(_offset_factor(X(k), L(0), np.array(offsets[k])))
+        # An "epoch" variable per pings 0-1 and 2-4, each seen by every ping of it.
+        epoch = 0 if k < 2 else 1
+        if k in (0, 2):
+            values.insert(A(epoch), np.zeros(3))
+        graph.add(_offset_factor(X(k), A(epoch), np.array([1.0, 2.0, 3.0]) - float(k)))
         if k == 4:
             assert L(0) in state.settled_keys
         everything.push_back(graph)
@@ -547,10 +553,10 @@ def test_variables_settle_once_their_last_traced_factor_is_frozen():
         settled_after.append(set(state.settled_keys))
     assert settled_after[1] == set()
     assert settled_after[2] == {X(0)}  # L(0) still has ping 1's factor live
-    assert settled_after[3] == {X(0), X(1), L(0)}
-    assert settled_after[4] == {X(0), X(1), X(2)}  # L(0) freed by ping 4's factor; X(2)
-    # has no custom factor and settles with its ping
-    assert state.n_frozen == 2
+    assert settled_after[3] == {X(0), X(1), L(0), A(0)}  # epoch 0 closed with ping 1
+    # L(0) freed by ping 4's factor; X(2) settles with its ping; epoch 1 still seen
+    assert settled_after[4] == {X(0), X(1), X(2), A(0)}
+    assert state.n_frozen == 5
     initial = gtsam.Values()
     for key in estimate.values().keys():
         initial.insert(key, np.zeros(3))

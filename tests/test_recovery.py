@@ -69,8 +69,14 @@ def long_stretch():
 
 
 def test_long_contact_free_stretch_fails_with_cholesky_and_recovers(long_stretch, caplog):
+    """GTSAM's own ordering (every variable of the update's factors at the root, the
+    frozen factors' old poses among them) fails Cholesky on this chain; the solver
+    recovers by a QR rebuild."""
     config = SmootherConfig().with_options(
-        factorization="CHOLESKY", fixed_profile=True, marginals=False
+        factorization="CHOLESKY",
+        fixed_profile=True,
+        marginals=False,
+        **{"isam2.ping_keys_last": False},
     )
     k_fail, error = _first_failure(long_stretch, config)
     assert 0 < k_fail < len(long_stretch.pings) - 1
@@ -270,3 +276,23 @@ def test_batch_lm_rejects_a_step_into_values_a_factor_refuses():
     x = float(result.atVector(X(0))[0])
     assert 4.0 < x <= 5.0  # as far as it may go
     assert summary["batch_error"] < summary["batch_initial_error"]
+
+
+def test_the_pings_own_keys_at_the_root_keep_cholesky_on_the_long_stretch(long_stretch):
+    """The default ordering (``isam2.ping_keys_last``: the ping's own variables at the
+    root) eliminates the same chain by Cholesky to the end, with the QR-recovered
+    solution of GTSAM's ordering."""
+    config = SmootherConfig().with_options(
+        factorization="CHOLESKY", fixed_profile=True, marginals=False
+    )
+    est = smooth_online(long_stretch, config)
+    assert est.info["recoveries"] == []
+    assert est.info["factorization"] == "CHOLESKY"
+    dr = _dr_positions(long_stretch)
+    assert np.hypot(*(est.position_m[:, :2] - dr[:, :2]).T).max() < 0.05
+    gtsam_order = smooth_online(
+        long_stretch, config.with_options(**{"isam2.ping_keys_last": False})
+    )
+    assert gtsam_order.info["factorization"] == "QR"
+    np.testing.assert_allclose(est.position_m, gtsam_order.position_m, atol=1e-3)
+    np.testing.assert_allclose(est.bias_mps, gtsam_order.bias_mps, atol=1e-5)

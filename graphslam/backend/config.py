@@ -282,6 +282,15 @@ class Isam2Config:
         that update relinearizes every live factor and re-eliminates most of
         the tree already, the slowest of the run; the stale factors are
         refreshed from the next one on [True].
+    ping_keys_last : bool
+        Plain iSAM2: the re-eliminated part of the tree is ordered with the
+        variables of the ping's own factors last (at the root), the others
+        by COLAMD. False: GTSAM's rule, every variable of the update's
+        factors last, among them the old poses, contacts and EOF epochs of
+        the frozen and refreshed factors swapped in with the ping, which
+        then sit at the root and are re-eliminated by later updates [True;
+        the same accuracy over 20 seeds of seed-5.2-revisit; the 2-hour
+        transit's latency the same on two seeds of three, docs/performance.md].
     """
 
     relinearize_threshold: float | tuple[tuple[str, float], ...] = RELINEARIZE_THRESHOLDS
@@ -292,6 +301,7 @@ class Isam2Config:
     seabed_freeze_after_s: float | None = 0.0
     refresh_seabed_per_update: int = 2
     refresh_waits_for_eof: bool = True
+    ping_keys_last: bool = True
 
     def __post_init__(self) -> None:
         check_config(
@@ -312,7 +322,7 @@ class Isam2Config:
         _check_thresholds(type(self).__name__, self.relinearize_threshold)
         check_choice(self, "factorization", ("QR", "CHOLESKY"))
         check_choice(self, "optimizer", ("gauss-newton", "dogleg"))
-        check_flags(self, "refresh_waits_for_eof")
+        check_flags(self, "refresh_waits_for_eof", "ping_keys_last")
 
 
 @dataclass(frozen=True, kw_only=True)

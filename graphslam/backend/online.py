@@ -213,9 +213,11 @@ class _RecoveringSolver:
         # re-eliminates every clique that has it in its separator; for a linear factor
         # it changes nothing, so the solution is the same without that work: poses and
         # biases of frozen pings, contacts and seabed patches no ping sees any more
-        # (each in the separators of every pose that saw it). The EOF coefficients
-        # stay free: their moves are what refreshes frozen factors (_refresh). A new
-        # nonlinear factor on a settled variable frees it again.
+        # (each in the separators of every pose that saw it), and the EOF coefficients
+        # of a closed epoch (in the separator of each of its poses: relinearizing an
+        # old epoch re-eliminated all of them). A settled epoch's estimate, not its
+        # linearization point, then says which of its frozen factors are stale
+        # (_refresh). A new nonlinear factor on a settled variable frees it again.
         self.settled = gtsam.KeyList()
         self.settled_keys: set[int] = set()
         self.live_factors: dict[int, int] = {}  # key -> its ray-traced factors not frozen
@@ -249,10 +251,19 @@ class _RecoveringSolver:
         # every Python factor callback sees the internal Values instead of a copy.
         self.lin_point = isam.getLinearizationPoint()
 
-    def _apply(self, graph, values, stamps, check_keys, remove=()) -> gtsam.Values:
+    def _apply(self, graph, values, stamps, check_keys, remove=(), last=None) -> gtsam.Values:
+        """One solver update; ``last``: the keys the re-eliminated part puts at the root
+        (plain iSAM2 with ``isam2.ping_keys_last``; None: GTSAM's choice)."""
         if self.config.fixed_lag_s is None:
             settled = self.settled if self.settled.size() else None
-            result = self.solver.update(graph, values, list(remove), noRelinKeys=settled)
+            groups = None
+            if last:
+                groups = gtsam.KeyGroupMap()
+                for key in last:
+                    groups.insert2(key, 1)
+            result = self.solver.update(
+                graph, values, list(remove), constrainedKeys=groups, noRelinKeys=settled
+            )
             self.new_indices = list(result.getNewFactorsIndices())
         else:
             self.solver.update(graph, values, stamps, list(remove))
@@ -287,8 +298,9 @@ class _RecoveringSolver:
         remove = [old for old, _, _ in swaps]
         # The fixed lag's window before the update (~50 us per 5,000 factors).
         before = None if self.mirror is not None else gtsam.NonlinearFactorGraph(self._factors())
+        last = self._root_keys(graph) if self.config.isam2.ping_keys_last else None
         try:
-            estimate = self._apply(full, values, stamps, check, remove)
+            estimate = self._apply(full, values, stamps, check, remove, last)
         except (RuntimeError, ValueError) as exc:  # ValueError: a factor refused them
             estimate, graph, new_indices = self._recover(
                 k, graph, values, stamps, known, exc, swaps, remove, before
@@ -306,6 +318,18 @@ class _RecoveringSolver:
             self._forget_marginalized()
         self.stamps.update(stamps)
         return estimate
+
+    @staticmethod
+    def _root_keys(graph) -> set[int]:
+        """The variables of the ping's own nonlinear factors: the root of the re-eliminated
+        part (not the old poses, contacts and epochs of the frozen and refreshed factors
+        swapped in with it, nor the previous pose of the ping's linear INS factor)."""
+        keys: set[int] = set()
+        for i in range(graph.size()):
+            factor = graph.at(i)
+            if not isinstance(factor, gtsam.LinearContainerFactor):
+                keys.update(factor.keys())
+        return keys
 
     def _register(self, graph, values, swaps, new_indices, time_s) -> None:
         """Book an accepted update: ``new_indices`` are the solver's indices of ``graph``'s
@@ -361,9 +385,8 @@ class _RecoveringSolver:
                 candidates.append(key)
         for key in candidates:
             if key not in live and key not in self.settled_keys:
-                if chr(gtsam.Symbol(key).chr()) != "a":
-                    self.settled_keys.add(key)
-                    self.settled.push_back(key)
+                self.settled_keys.add(key)
+                self.settled.push_back(key)
 
     def _unsettle(self, graph) -> None:
         """Free the settled variables a new ray-traced factor of ``graph`` is on (a
@@ -469,7 +492,10 @@ class _RecoveringSolver:
 
         A frozen factor is stale once the coefficients' linearization point
         has moved past their relinearization threshold since it was frozen
-        (a profile that changed since: the Jacobians of its rays did too).
+        (a profile that changed since: the Jacobians of its rays did too);
+        for a closed epoch's settled coefficients, whose linearization point
+        iSAM2 no longer moves, their estimate, looked at again once it has
+        moved a threshold from the last look.
         At most ``isam2.refresh_per_update`` of them per update, the
         farthest first, so the work of a large change of the profile is
         spread over the following pings instead of one update; of them at
@@ -480,9 +506,21 @@ class _RecoveringSolver:
         budget = self.config.isam2.refresh_per_update
         if not self.frozen or not budget or self.a_threshold is None:
             return []
-        now = {key: self.lin_point.atVector(key) for key in self.a_keys}
-        if any(not np.array_equal(v, self.a_seen.get(key)) for key, v in now.items()):
-            # The coefficients were relinearized: which frozen factors did that leave behind?
+        now, moved_any = {}, False
+        for key in self.a_keys:
+            seen = self.a_seen.get(key)
+            if key in self.settled_keys:
+                # A closed epoch's coefficients (settled: iSAM2 no longer moves their
+                # linearization point): their estimate, once a threshold from the last look.
+                v = self.solver.calculateEstimateVector(key)
+                if seen is not None and np.max(np.abs(v - seen) / self.a_threshold) <= 1.0:
+                    v = seen
+            else:
+                v = self.lin_point.atVector(key)
+            now[key] = v
+            moved_any = moved_any or seen is None or not np.array_equal(v, seen)
+        if moved_any:
+            # The coefficients moved: which frozen factors did that leave behind?
             self.a_seen = now
             moved = []
             by_key: dict[int, tuple[list[int], list[np.ndarray]]] = {}
@@ -522,7 +560,7 @@ class _RecoveringSolver:
         """Whether the coming update relinearizes EOF coefficients (their step past the
         threshold, as iSAM2 checks it)."""
         delta = self.solver.getDelta()
-        for key in self.a_keys:
+        for key in self.a_keys - self.settled_keys:
             if delta.exists(key) and np.any(np.abs(delta.at(key)) > self.a_threshold):
                 return True
         return False
