@@ -242,7 +242,7 @@ class Isam2Config:
         a variable they touch no longer traces their rays again — without
         it every relinearization of the EOF coefficients re-traced every
         factor of the mission. A variable left with only linear factors
-        (poses, biases, contacts and seabed patches; not the EOF
+        (poses, biases, contacts, seabed patches, a closed epoch's EOF
         coefficients) is then no longer relinearized (noRelinKeys): the
         same solution without re-eliminating every clique that has it in
         its separator. None keeps every factor nonlinear; the fixed lag
