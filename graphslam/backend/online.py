@@ -113,6 +113,16 @@ def _is_seabed(factor) -> bool:
     return "x" in kinds and "s" in kinds
 
 
+def _traced_keys(graph) -> list[int]:
+    """The keys of ``graph``'s ray-traced factors (CustomFactors), once per factor."""
+    keys: list[int] = []
+    for i in range(graph.size()):
+        factor = graph.at(i)
+        if isinstance(factor, gtsam.CustomFactor):
+            keys.extend(factor.keys())
+    return keys
+
+
 def _compressed(linear: gtsam.GaussianFactor, point: gtsam.Values) -> gtsam.GaussianFactor:
     """A linear factor with more rows than unknowns as the R of its QR: the same system.
 
@@ -368,11 +378,8 @@ class _RecoveringSolver:
             return
         live = self.live_factors
         candidates, self.pending_settled = self.pending_settled, []
-        for i in range(graph.size()):
-            factor = graph.at(i)
-            if isinstance(factor, gtsam.CustomFactor):
-                for key in factor.keys():
-                    live[key] = live.get(key, 0) + 1
+        for key in _traced_keys(graph):
+            live[key] = live.get(key, 0) + 1
         for _, _, entry in swaps:
             if entry.refreshes:
                 continue  # linear before and after
@@ -393,11 +400,7 @@ class _RecoveringSolver:
         contact seen again, a pose given a late detection) before the update."""
         if not self.settled_keys:
             return
-        freed = set()
-        for i in range(graph.size()):
-            factor = graph.at(i)
-            if isinstance(factor, gtsam.CustomFactor):
-                freed.update(key for key in factor.keys() if key in self.settled_keys)
+        freed = {key for key in _traced_keys(graph) if key in self.settled_keys}
         for key in freed:
             self.settled_keys.discard(key)
             self.settled.remove(key)
